@@ -1,0 +1,1 @@
+"""Pairwise map alignment and the deterministic global map: pure code, no I/O."""

@@ -1,0 +1,1 @@
+"""The asyncio agent: adapters that own one resource each (camera, MAVLink, Zenoh, SQLite)."""
