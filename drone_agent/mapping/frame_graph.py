@@ -1,0 +1,70 @@
+"""Origins as a graph of accepted pairwise transforms: strongest chains place every origin in one frame.
+
+Per connected component, a maximum-weight spanning tree (weight = inliers, ties broken by ids) is
+walked from the component's smallest origin id, composing transforms along the tree.
+"""
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from drone_agent.mapping.transform import RigidTransform
+from drone_agent.mapping.union_find import UnionFind
+
+
+@dataclass(frozen=True)
+class Edge:
+    """An accepted alignment between origins a < b: points of a map into b's frame by `b_from_a`."""
+
+    a: str
+    b: str
+    weight: int
+    b_from_a: RigidTransform
+
+    def __post_init__(self) -> None:
+        if not self.a < self.b:
+            raise ValueError(f"edge origins must be ordered a < b, got {self.a!r}, {self.b!r}")
+
+
+@dataclass(frozen=True)
+class OriginFrame:
+    """Where one origin sits: its component's reference origin and root_from_origin (B = R·A + T)."""
+
+    origin: str
+    root: str
+    root_from_origin: RigidTransform
+    parent: str | None
+
+
+def spanning_tree(origins: Iterable[str], edges: Iterable[Edge]) -> list[Edge]:
+    """Kruskal on weights, highest first; equal weights are taken in (a, b) order."""
+    sets: UnionFind[str] = UnionFind(origins)
+    tree = []
+    for edge in sorted(edges, key=lambda e: (-e.weight, e.a, e.b)):
+        if sets.union(edge.a, edge.b):
+            tree.append(edge)
+    return tree
+
+
+def place_origins(origins: Iterable[str], edges: Iterable[Edge]) -> dict[str, OriginFrame]:
+    """Every origin's frame expressed in the frame of the smallest origin id of its component."""
+    names = sorted(set(origins))
+    neighbours: dict[str, list[tuple[str, RigidTransform]]] = {name: [] for name in names}
+    for edge in spanning_tree(names, edges):
+        neighbours[edge.b].append((edge.a, edge.b_from_a))
+        neighbours[edge.a].append((edge.b, edge.b_from_a.inverse()))
+    placed: dict[str, OriginFrame] = {}
+    for root in names:
+        if root in placed:
+            continue
+        placed[root] = OriginFrame(root, root, RigidTransform.identity(), None)
+        queue = deque([root])
+        while queue:
+            parent = queue.popleft()
+            parent_frame = placed[parent].root_from_origin
+            for child, parent_from_child in sorted(neighbours[parent], key=lambda item: item[0]):
+                if child not in placed:
+                    placed[child] = OriginFrame(child, root, parent_frame.compose(parent_from_child), parent)
+                    queue.append(child)
+    return placed

@@ -1,0 +1,209 @@
+"""The deterministic global map: a pure function of the set of landmarks held, with a short hash.
+
+`GlobalMapBuilder.add()` takes landmarks in any order; `build()` recomputes only the origin pairs whose
+sides changed (cached by a fingerprint of both sides), places origins along the strongest chains and
+fuses landmarks. Same set => same map => same `digest`, byte for byte.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
+from drone_agent.mapping.fusion import FusedLandmark, MatchedPair, PlacedOrigin, fuse_landmarks
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.matching import match_candidates
+from drone_agent.mapping.params import MappingParams
+from drone_agent.mapping.ransac import AlignmentResult, robust_align
+from drone_agent.mapping.transform import RigidTransform
+from drone_agent.perception.descriptor import normalised
+
+ENCODING_VERSION = 1
+MM = 1000.0
+MICRO = 1_000_000.0
+
+
+@dataclass(frozen=True)
+class OriginSet:
+    """One origin's landmarks sorted by seq, as arrays, with a fingerprint of exactly this content."""
+
+    origin: str
+    seqs: np.ndarray
+    positions: np.ndarray
+    normalised: np.ndarray
+    fingerprint: bytes
+
+    @classmethod
+    def of(cls, origin: str, landmarks: Iterable[MapLandmark]) -> OriginSet:
+        ordered = sorted(landmarks, key=lambda lm: lm.seq)
+        seqs = np.array([lm.seq for lm in ordered], dtype=np.int64)
+        positions = np.array([lm.position for lm in ordered], dtype=np.float64).reshape(-1, 3)
+        histograms = np.array([lm.histogram for lm in ordered], dtype=np.uint8).reshape(-1, 512)
+        digest = hashlib.blake2b(origin.encode(), digest_size=16)
+        for part in (seqs, positions, histograms):
+            digest.update(part.tobytes())
+        return cls(origin, seqs, positions, normalised(histograms), digest.digest())
+
+
+@dataclass(frozen=True)
+class PairStats:
+    """Accepted or rejected alignment of origins a < b (transform maps a's frame into b's)."""
+
+    a: str
+    b: str
+    accepted: bool
+    reason: str
+    candidates: int
+    inliers: int
+    rms_m: float
+    b_from_a: RigidTransform | None
+
+
+@dataclass(frozen=True)
+class PairOutcome:
+    """What the cache keeps per pair: the statistics and the candidate correspondences."""
+
+    stats: PairStats
+    match: MatchedPair
+    fingerprints: tuple[bytes, bytes]
+
+
+@dataclass(frozen=True)
+class GlobalMap:
+    """Every origin's frame, the fused landmarks, per-pair statistics and the map's short hash."""
+
+    frames: dict[str, OriginFrame]
+    landmarks: list[FusedLandmark]
+    pairs: dict[tuple[str, str], PairStats]
+    digest: str
+    canonical: bytes = field(repr=False)
+
+    def to_frame(self, origin: str, points: np.ndarray) -> np.ndarray:
+        """Points from `origin`'s local frame into its component's reference frame."""
+        return self.frames[origin].root_from_origin.apply(points)
+
+
+def pair_seed(a: str, b: str) -> int:
+    """RANSAC seed from the pair's ids (blake2b, not Python's salted hash): same on every drone."""
+    return int.from_bytes(hashlib.blake2b(f"{a}\x00{b}".encode(), digest_size=8).digest(), "big")
+
+
+def align_pair(first: OriginSet, second: OriginSet, params: MappingParams) -> PairOutcome:
+    """Candidates by correlation, then the robust estimate of second_from_first (first.origin < second)."""
+    candidates = match_candidates(first.normalised, second.normalised, params.min_correlation,
+                                  params.top_k, params.mutual)
+    rng = np.random.default_rng(pair_seed(first.origin, second.origin))
+    result: AlignmentResult = robust_align(first.positions[candidates.index_a],
+                                           second.positions[candidates.index_b], params, rng)
+    stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
+                      result.inliers, result.rms_m, result.transform)
+    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
+    return PairOutcome(stats, match, (first.fingerprint, second.fingerprint))
+
+
+def _rounded(values: np.ndarray, scale: float) -> list[int]:
+    return [int(v) for v in np.rint(np.asarray(values, dtype=np.float64).reshape(-1) * scale)]
+
+
+def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLandmark],
+                       pairs: dict[tuple[str, str], PairStats], params: MappingParams) -> bytes:
+    """Sorted, rounded (mm, 1e-6) JSON of the result, so float noise cannot split the hash."""
+    document = {
+        "v": ENCODING_VERSION,
+        "params": [[f.name, str(getattr(params, f.name))] for f in fields(params)],
+        "frames": [[o, f.root, f.parent, _rounded(f.root_from_origin.rotation, MICRO),
+                    _rounded(f.root_from_origin.translation, MM)] for o, f in sorted(frames.items())],
+        "edges": [[a, b, s.inliers] for (a, b), s in sorted(pairs.items()) if s.accepted],
+        "landmarks": sorted([lm.frame, [list(src) for src in lm.sources], _rounded(lm.position, MM)]
+                            for lm in landmarks),
+    }
+    return json.dumps(document, separators=(",", ":"), sort_keys=True).encode()
+
+
+class GlobalMapBuilder:
+    """Grow-only landmark set with a per-pair cache; `build()` gives the same map as a one-shot build."""
+
+    def __init__(self, params: MappingParams | None = None) -> None:
+        self.params = params or MappingParams()
+        self._landmarks: dict[str, dict[int, MapLandmark]] = {}
+        self._origin_sets: dict[str, OriginSet] = {}
+        self._dirty: set[str] = set()
+        self._pairs: dict[tuple[str, str], PairOutcome] = {}
+        self._built: GlobalMap | None = None
+        self.duplicates = 0
+        self.conflicts = 0
+        self.pairs_recomputed = 0
+
+    def add(self, landmarks: Iterable[MapLandmark]) -> int:
+        """Take landmarks in any order; returns how many were new. Repeats are counted and ignored.
+
+        Two different records under one (origin, seq) are a peer's fault: counted as a conflict, and the
+        smaller encoding kept, so the outcome still does not depend on arrival order.
+        """
+        added = 0
+        for landmark in landmarks:
+            if not isinstance(landmark, MapLandmark):
+                raise TypeError(f"expected MapLandmark, got {type(landmark).__name__}")
+            held = self._landmarks.setdefault(landmark.origin, {})
+            previous = held.get(landmark.seq)
+            if previous is None:
+                added += 1
+            elif previous == landmark:
+                self.duplicates += 1
+                continue
+            else:
+                self.conflicts += 1
+                if _record_bytes(previous) <= _record_bytes(landmark):
+                    continue
+            held[landmark.seq] = landmark
+            self._dirty.add(landmark.origin)
+        return added
+
+    def build(self) -> GlobalMap:
+        """The map of everything added so far; pairs whose two sides are unchanged come from the cache."""
+        if self._built is not None and not self._dirty:
+            return self._built
+        for origin in sorted(self._dirty):
+            self._origin_sets[origin] = OriginSet.of(origin, self._landmarks[origin].values())
+        self._dirty.clear()
+        self.pairs_recomputed = 0
+        names = sorted(self._origin_sets)
+        for i, a in enumerate(names):
+            first = self._origin_sets[a]
+            for b in names[i + 1:]:
+                second = self._origin_sets[b]
+                cached = self._pairs.get((a, b))
+                if cached is None or cached.fingerprints != (first.fingerprint, second.fingerprint):
+                    self._pairs[(a, b)] = align_pair(first, second, self.params)
+                    self.pairs_recomputed += 1
+        self._built = self._assemble(names)
+        return self._built
+
+    def _assemble(self, names: list[str]) -> GlobalMap:
+        pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}
+        edges = [Edge(s.a, s.b, s.inliers, s.b_from_a) for s in pairs.values()
+                 if s.accepted and s.b_from_a is not None]
+        frames = place_origins(names, edges)
+        placed = {name: PlacedOrigin(frames[name].root, self._origin_sets[name].seqs,
+                                     frames[name].root_from_origin.apply(self._origin_sets[name].positions))
+                  for name in names}
+        fused = fuse_landmarks(placed, (self._pairs[key].match for key in pairs),
+                               self.params.fusion_radius_m)
+        canonical = canonical_encoding(frames, fused, pairs, self.params)
+        digest = hashlib.blake2b(canonical, digest_size=8).hexdigest()
+        return GlobalMap(frames, fused, pairs, digest, canonical)
+
+
+def _record_bytes(landmark: MapLandmark) -> bytes:
+    return landmark.position.tobytes() + landmark.histogram.tobytes()
+
+
+def build_global_map(landmarks: Iterable[MapLandmark], params: MappingParams | None = None) -> GlobalMap:
+    """One-shot build: the same result as any sequence of incremental adds of the same set."""
+    builder = GlobalMapBuilder(params)
+    builder.add(landmarks)
+    return builder.build()

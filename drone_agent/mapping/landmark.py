@@ -1,0 +1,53 @@
+"""The mapping layer's own landmark record: who saw it, where (origin's local NED frame), what it looks like."""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+HISTOGRAM_BINS = 512
+_ORIGIN_ID = re.compile(r"^[a-z0-9_-]{1,64}$")
+
+
+@dataclass(frozen=True, eq=False)
+class MapLandmark:
+    """One immutable landmark: (origin, seq) identifies it; position is NED metres in the origin's frame."""
+
+    origin: str
+    seq: int
+    position: np.ndarray
+    histogram: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.origin, str) or not _ORIGIN_ID.match(self.origin):
+            raise ValueError(f"origin must match [a-z0-9_-]{{1,64}}, got {self.origin!r}")
+        if isinstance(self.seq, bool) or not isinstance(self.seq, (int, np.integer)) or self.seq < 0:
+            raise ValueError(f"seq must be a non-negative int, got {self.seq!r}")
+        position = np.array(self.position, dtype=np.float64).reshape(-1)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise ValueError(f"position must be 3 finite numbers, got {self.position!r}")
+        histogram = np.asarray(self.histogram)
+        if histogram.shape != (HISTOGRAM_BINS,) or histogram.dtype != np.uint8:
+            raise ValueError(f"histogram must be uint8 of shape ({HISTOGRAM_BINS},), got "
+                             f"{histogram.dtype} {histogram.shape}")
+        position.setflags(write=False)
+        histogram = histogram.copy()
+        histogram.setflags(write=False)
+        object.__setattr__(self, "seq", int(self.seq))
+        object.__setattr__(self, "position", position)
+        object.__setattr__(self, "histogram", histogram)
+
+    @property
+    def key(self) -> tuple[str, int]:
+        """The landmark's identity across the swarm."""
+        return (self.origin, self.seq)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MapLandmark):
+            return NotImplemented
+        return (self.key == other.key and np.array_equal(self.position, other.position)
+                and np.array_equal(self.histogram, other.histogram))
+
+    def __hash__(self) -> int:
+        return hash(self.key)

@@ -1,0 +1,37 @@
+"""Every tunable of the mapping layer in one validated, hashable record."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drone_agent.mapping.alignment import Model
+
+
+@dataclass(frozen=True)
+class MappingParams:
+    """Matching, robust estimation and fusion settings (defaults: paper's 0.6 threshold, 4-DoF model)."""
+
+    model: Model = Model.YAW4
+    min_correlation: float = 0.6
+    top_k: int = 1
+    mutual: bool = True
+    inlier_threshold_m: float = 3.0
+    min_inliers: int = 4
+    iterations: int = 256
+    refinements: int = 3
+    min_spread_m: float = 1.0
+    fusion_radius_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model", Model(self.model))
+        if not -1.0 <= self.min_correlation <= 1.0:
+            raise ValueError(f"min_correlation must lie in [-1, 1], got {self.min_correlation}")
+        for name in ("top_k", "iterations", "refinements"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.min_inliers < self.model.minimal_sample:
+            raise ValueError(f"min_inliers must be >= {self.model.minimal_sample} for {self.model.value}")
+        for name in ("inlier_threshold_m", "fusion_radius_m", "min_spread_m"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive finite number, got {value}")

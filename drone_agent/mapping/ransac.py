@@ -1,0 +1,90 @@
+"""RANSAC around the closed-form fits: minimal samples from a seeded generator, then refits on inliers."""
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drone_agent.mapping.alignment import fit_batch, residuals_batch, spread_batch
+from drone_agent.mapping.params import MappingParams
+from drone_agent.mapping.transform import RigidTransform
+
+TOO_FEW_CANDIDATES = "too_few_candidates"
+DEGENERATE = "degenerate"
+TOO_FEW_INLIERS = "too_few_inliers"
+ACCEPTED = "accepted"
+
+
+@dataclass(frozen=True)
+class AlignmentResult:
+    """Outcome of one robust estimate; `transform` is set only when accepted (B = R·A + T)."""
+
+    accepted: bool
+    reason: str
+    candidates: int
+    inliers: int
+    rms_m: float
+    transform: RigidTransform | None
+    inlier_mask: np.ndarray
+
+
+def _rejected(reason: str, candidates: int, inliers: int = 0, rms: float = math.nan) -> AlignmentResult:
+    return AlignmentResult(False, reason, candidates, inliers, rms, None, np.zeros(candidates, dtype=bool))
+
+
+def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) -> np.ndarray:
+    """Index stacks (h, size): every combination when there are few, else `iterations` random draws."""
+    if math.comb(n, size) <= iterations:
+        return np.array(list(itertools.combinations(range(n), size)), dtype=np.int64)
+    return np.argsort(rng.random((iterations, n)), axis=1)[:, :size]
+
+
+def _distinct_count(points: np.ndarray) -> int:
+    return int(np.unique(points, axis=0).shape[0]) if points.size else 0
+
+
+def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingParams,
+                 rng: np.random.Generator) -> AlignmentResult:
+    """Estimate B = R·A + T from putative matches (rows of a and b), most of which may be wrong."""
+    a = np.asarray(points_a, dtype=np.float64)
+    b = np.asarray(points_b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"need two (n, 3) arrays of the same shape, got {a.shape} and {b.shape}")
+    n = a.shape[0]
+    model, threshold = params.model, params.inlier_threshold_m
+    if n < max(params.min_inliers, model.minimal_sample):
+        return _rejected(TOO_FEW_CANDIDATES, n)
+    samples = _draw_samples(n, model.minimal_sample, params.iterations, rng)
+    sample_a, sample_b = a[samples], b[samples]
+    usable = ((spread_batch(model, sample_a) >= params.min_spread_m)
+              & (spread_batch(model, sample_b) >= params.min_spread_m))
+    if not np.any(usable):
+        return _rejected(DEGENERATE, n)
+    rotation, translation = fit_batch(model, sample_a[usable], sample_b[usable])
+    residuals = residuals_batch(rotation, translation, a, b)
+    counts = np.sum(residuals < threshold, axis=1)
+    cost = np.sum(np.minimum(residuals, threshold), axis=1)
+    best = int(np.lexsort((cost, -counts))[0])
+    inliers = residuals[best] < threshold
+    if np.count_nonzero(inliers) < model.minimal_sample:
+        return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
+    for _ in range(params.refinements):
+        rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
+        refit = residuals_batch(rotation, translation, a, b)[0] < threshold
+        if np.array_equal(refit, inliers) or np.count_nonzero(refit) < model.minimal_sample:
+            break
+        inliers = refit
+    rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
+    distances = residuals_batch(rotation, translation, a, b)[0]
+    inliers = distances < threshold
+    support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
+    rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else math.nan
+    if support < params.min_inliers:
+        return _rejected(TOO_FEW_INLIERS, n, support, rms)
+    if (spread_batch(model, a[inliers][None])[0] < params.min_spread_m
+            or spread_batch(model, b[inliers][None])[0] < params.min_spread_m):
+        return _rejected(DEGENERATE, n, support, rms)
+    transform = RigidTransform(rotation[0], translation[0])
+    return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers)

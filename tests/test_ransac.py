@@ -1,0 +1,144 @@
+"""RANSAC alignment: recovers known transforms through 60% wrong matches, and refuses degenerate input."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drone_agent.mapping.alignment import Model
+from drone_agent.mapping.params import MappingParams
+from drone_agent.mapping.ransac import DEGENERATE, TOO_FEW_CANDIDATES, robust_align
+from drone_agent.mapping.synthetic import random_pose
+from drone_agent.mapping.transform import RigidTransform
+
+WRONG_SHARE = 0.6
+
+
+def correspondences(rng: np.random.Generator, truth: RigidTransform, count: int = 50,
+                    noise_m: float = 0.0, relief_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`count` matches of which 60% pair a point with an unrelated place; returns a, b, is_correct."""
+    a = np.column_stack([rng.uniform(0, 300, (count, 2)), rng.uniform(-relief_m, relief_m, count)])
+    b = truth.apply(a) + rng.normal(0, noise_m, (count, 3))
+    wrong = rng.choice(count, size=int(WRONG_SHARE * count), replace=False)
+    b[wrong] = truth.apply(np.column_stack([rng.uniform(0, 300, (wrong.size, 2)), np.zeros(wrong.size)]))
+    correct = np.ones(count, dtype=bool)
+    correct[wrong] = False
+    return a, b, correct
+
+
+def errors(found: RigidTransform, truth: RigidTransform, probe: np.ndarray) -> tuple[float, float]:
+    """Rotation error (degrees) and the worst displacement (m) of the probe points."""
+    angle = math.degrees(found.rotation_angle_to(truth))
+    return angle, float(np.max(np.linalg.norm(found.apply(probe) - truth.apply(probe), axis=1)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_yaw4_recovers_within_half_degree_and_20cm_through_60_percent_wrong(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    truth = random_pose(rng, 300.0)
+    a, b, correct = correspondences(rng, truth)
+    result = robust_align(a, b, MappingParams(), np.random.default_rng(100 + seed))
+    assert result.accepted and result.transform is not None
+    angle, offset = errors(result.transform, truth, a)
+    assert angle <= 0.5 and offset <= 0.2
+    assert np.array_equal(result.inlier_mask, correct)
+    assert result.inliers == int(correct.sum()) and result.candidates == a.shape[0]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_rigid6_recovers_full_rotation_through_60_percent_wrong(seed: int) -> None:
+    rng = np.random.default_rng(50 + seed)
+    truth = random_pose(rng, 300.0, full_rotation=True)
+    a, b, correct = correspondences(rng, truth, relief_m=20.0)
+    params = MappingParams(model=Model.RIGID6, iterations=512)
+    result = robust_align(a, b, params, np.random.default_rng(seed))
+    assert result.accepted and result.transform is not None
+    angle, offset = errors(result.transform, truth, a)
+    assert angle <= 0.5 and offset <= 0.2
+    assert result.inliers == int(correct.sum())
+
+
+def test_degradation_with_position_noise_is_graceful() -> None:
+    """Prints yaw/translation error against noise; each level stays accepted and its error bounded."""
+    rows = []
+    for noise in (0.0, 0.25, 0.5, 1.0):
+        yaw_errors, offsets, inliers = [], [], []
+        for seed in range(10):
+            rng = np.random.default_rng(1000 + seed)
+            truth = random_pose(rng, 300.0)
+            a, b, _ = correspondences(rng, truth, noise_m=noise)
+            result = robust_align(a, b, MappingParams(), np.random.default_rng(seed))
+            assert result.accepted and result.transform is not None
+            angle, _ = errors(result.transform, truth, a)
+            yaw_errors.append(angle)
+            offsets.append(float(np.linalg.norm(result.transform.translation - truth.translation)))
+            inliers.append(result.inliers)
+        rows.append((noise, max(yaw_errors), float(np.median(offsets)), float(np.mean(inliers))))
+    print("\nnoise_m  worst_yaw_deg  median_translation_m  mean_inliers (of 20 correct, 30 wrong)")
+    for noise, yaw, offset, support in rows:
+        print(f"{noise:7.2f}  {yaw:13.3f}  {offset:20.3f}  {support:12.1f}")
+    for noise, yaw, offset, _ in rows:
+        assert yaw <= 0.5 + 1.5 * noise and offset <= 0.2 + 3.0 * noise
+
+
+def test_same_seed_same_result_and_candidates_reported() -> None:
+    rng = np.random.default_rng(9)
+    truth = random_pose(rng, 100.0)
+    a, b, _ = correspondences(rng, truth, noise_m=0.3)
+    first = robust_align(a, b, MappingParams(), np.random.default_rng(77))
+    second = robust_align(a, b, MappingParams(), np.random.default_rng(77))
+    assert first.transform is not None and second.transform is not None
+    assert np.array_equal(first.transform.rotation, second.transform.rotation)
+    assert np.array_equal(first.inlier_mask, second.inlier_mask)
+    assert 0 < first.rms_m < MappingParams().inlier_threshold_m
+
+
+def test_too_few_correspondences_give_no_transform() -> None:
+    rng = np.random.default_rng(10)
+    truth = random_pose(rng, 100.0)
+    a = rng.uniform(0, 100, (3, 3))
+    result = robust_align(a, truth.apply(a), MappingParams(), rng)
+    assert not result.accepted and result.transform is None and result.reason == TOO_FEW_CANDIDATES
+    empty = robust_align(np.zeros((0, 3)), np.zeros((0, 3)), MappingParams(), rng)
+    assert not empty.accepted and empty.candidates == 0
+
+
+@pytest.mark.parametrize("model", [Model.YAW4, Model.RIGID6])
+def test_all_one_point_gives_no_transform(model: Model) -> None:
+    a = np.tile([[10.0, 20.0, 0.0]], (12, 1))
+    b = np.tile([[-3.0, 7.0, 0.0]], (12, 1))
+    result = robust_align(a, b, MappingParams(model=model), np.random.default_rng(1))
+    assert not result.accepted and result.transform is None and result.reason == DEGENERATE
+
+
+def test_collinear_points_give_no_6dof_transform() -> None:
+    rng = np.random.default_rng(11)
+    truth = random_pose(rng, 100.0, full_rotation=True)
+    a = np.linspace(0, 100, 15)[:, None] * np.array([[0.6, 0.8, 0.0]])
+    result = robust_align(a, truth.apply(a), MappingParams(model=Model.RIGID6), rng)
+    assert not result.accepted and result.transform is None and result.reason == DEGENERATE
+
+
+def test_points_clustered_within_the_spread_floor_give_no_transform() -> None:
+    rng = np.random.default_rng(12)
+    truth = random_pose(rng, 100.0)
+    a = np.array([50.0, 50.0, 0.0]) + rng.uniform(-0.3, 0.3, (10, 3)) * np.array([1, 1, 0])
+    result = robust_align(a, truth.apply(a), MappingParams(min_spread_m=1.0), rng)
+    assert not result.accepted and result.reason == DEGENERATE
+
+
+def test_unrelated_matches_are_not_accepted() -> None:
+    for seed in range(10):
+        rng = np.random.default_rng(200 + seed)
+        a = np.column_stack([rng.uniform(0, 300, (40, 2)), np.zeros(40)])
+        b = np.column_stack([rng.uniform(0, 300, (40, 2)), np.zeros(40)])
+        result = robust_align(a, b, MappingParams(), rng)
+        assert not result.accepted and result.transform is None
+
+
+def test_malformed_arrays_are_our_misuse() -> None:
+    with pytest.raises(ValueError):
+        robust_align(np.zeros((5, 2)), np.zeros((5, 2)), MappingParams(), np.random.default_rng(0))
+    with pytest.raises(ValueError):
+        robust_align(np.zeros((5, 3)), np.zeros((4, 3)), MappingParams(), np.random.default_rng(0))
