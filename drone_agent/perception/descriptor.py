@@ -43,3 +43,13 @@ def colour_histogram(image: np.ndarray, scheme: str = DEFAULT_SCHEME) -> np.ndar
     pixels = cv2.cvtColor(image, cv2.COLOR_BGR2HSV) if scheme == "hsv888" else image
     counts = cv2.calcHist([pixels], [0, 1, 2], None, [HISTOGRAM_BINS] * 3, _RANGES[scheme]).ravel()
     return np.rint(counts * (255.0 / counts.max())).astype(np.uint8)
+
+
+def landmark_histogram(frame: np.ndarray, rect: tuple[int, int, int, int], scheme: str = DEFAULT_SCHEME) -> np.ndarray:
+    """The landmark's descriptor: the histogram of its bin (x, y, w, h), not of the whole frame.
+
+    On the real survey the bin's histogram matched cross-strip pairs about twice as precisely at the
+    0.6 threshold as the whole frame's, and HSV beat BGR there (tools/eval_descriptor.py).
+    """
+    x, y, w, h = rect
+    return colour_histogram(frame[y : y + h, x : x + w], scheme)
