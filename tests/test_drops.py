@@ -118,7 +118,16 @@ def test_bad_statistics_are_refused(bad: np.ndarray) -> None:
         DropTracker(3).update(bad, np.zeros(3), np.zeros(3), None, 0.0)
 
 
-@pytest.mark.parametrize("kwargs", [{"n_bins": 0}, {"n_bins": 3, "k": -1.0}, {"n_bins": 3, "warmup": 0}])
+@pytest.mark.parametrize(
+    "kwargs", [{"n_bins": 0}, {"n_bins": 3, "k": -1.0}, {"n_bins": 3, "warmup": 0}, {"n_bins": 3, "tolerance": float("nan")}]
+)
 def test_bad_parameters_are_refused(kwargs: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         DropTracker(**kwargs)  # type: ignore[arg-type]
+
+
+def test_rounding_noise_on_a_still_scene_is_not_a_drop() -> None:
+    """D = 1 - 1e-15 against a mean of 1 and std 0 is float noise, not a landmark."""
+    noisy = 1.0 - np.array([0, 1e-15, 0, 2e-15, 0, 0, 1e-15, 0])[:, None]
+    assert _run(DropTracker(1, warmup=2), noisy, k_mean=1.0, k_std=0.0) == []
+    assert len(_run(DropTracker(1, warmup=2, tolerance=0.0), noisy, k_mean=1.0, k_std=0.0)) == 2  # frame 1 is warm-up

@@ -33,16 +33,22 @@ class _Capture:
 
 
 class DropTracker:
-    """Finds density drops per bin; frames 1..warmup only prime it and start no drop."""
+    """Finds density drops per bin; frames 1..warmup only prime it and start no drop.
 
-    def __init__(self, n_bins: int, k: float = 1.0, warmup: int = 10) -> None:
+    A dip must clear the threshold by `tolerance`: on a still scene D and its statistics differ only
+    by float rounding (~1e-15), and that must not read as drops. One grey level moves D by ~1e-5.
+    """
+
+    def __init__(self, n_bins: int, k: float = 1.0, warmup: int = 10, tolerance: float = 1e-9) -> None:
         if n_bins < 1:
             raise ValueError(f"n_bins must be positive, got {n_bins}")
         if not np.isfinite(k) or k < 0:
             raise ValueError(f"k must be a finite number >= 0, got {k}")
         if warmup < 1:
             raise ValueError(f"warmup must be at least 1 frame (std is 0 at the first), got {warmup}")
-        self.n_bins, self.k, self.warmup = n_bins, float(k), int(warmup)
+        if not np.isfinite(tolerance) or tolerance < 0:
+            raise ValueError(f"tolerance must be a finite number >= 0, got {tolerance}")
+        self.n_bins, self.k, self.warmup, self.tolerance = n_bins, float(k), int(warmup), float(tolerance)
         self.frames_seen = 0
         self._in_drop = np.zeros(n_bins, dtype=bool)
         self._from_warmup = np.zeros(n_bins, dtype=bool)
@@ -55,7 +61,7 @@ class DropTracker:
             if values.shape != (self.n_bins,) or not np.all(np.isfinite(values)):
                 raise ValueError(f"{name} must be {self.n_bins} finite values, got shape {values.shape}")
         self.frames_seen += 1
-        below = density < mean - self.k * std
+        below = density < mean - self.k * std - self.tolerance
         if self.frames_seen <= self.warmup:
             self._from_warmup = below
             return []
