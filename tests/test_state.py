@@ -76,6 +76,8 @@ def test_peer_duplicates_are_harmless_and_version_vector_counts_contiguous(tmp_p
         assert all(h.blob == blob_for(h.origin, h.seq) for h in held)
         with pytest.raises(ValueError, match="use add_own"):
             store.add_peer("d1", 7, b"x")
+        with pytest.raises(ValueError, match="invalid origin"):
+            store.add_peer("Bad/Origin", 1, b"x")
 
 
 def test_counters_round_trip(tmp_path: Path) -> None:

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
+from protocol.keys import check_id
+
 SCHEMA_VERSION = 1
 STATE_FILE_NAME = "state.sqlite3"
 LOCK_FILE_NAME = "state.lock"
@@ -66,11 +68,6 @@ def _check_seq(seq: int) -> None:
         raise ValueError(f"seq must be an int in [1, 2**63-1], got {seq!r}")
 
 
-def _check_origin(origin: str) -> None:
-    if not isinstance(origin, str) or not origin:
-        raise ValueError(f"origin must be a non-empty str, got {origin!r}")
-
-
 def _check_blob(blob: bytes, what: str) -> None:
     if not isinstance(blob, bytes):
         raise TypeError(f"{what} must be bytes, got {type(blob).__name__}")
@@ -81,8 +78,8 @@ class StateStore:
 
     def __init__(self, state_dir: Path, agent_id: str, swarm_id: str) -> None:
         """Open (or create) the state of ``agent_id`` in ``swarm_id``; raise StateError if unusable."""
-        _check_origin(agent_id)
-        _check_origin(swarm_id)
+        check_id(agent_id, "agent id")
+        check_id(swarm_id, "swarm id")
         self.agent_id = agent_id
         self.swarm_id = swarm_id
         self.path = Path(state_dir) / STATE_FILE_NAME
@@ -258,7 +255,7 @@ class StateStore:
         """Keep a batch of verified peer landmarks in one commit; return how many were new."""
         rows = []
         for landmark in landmarks:
-            _check_origin(landmark.origin)
+            check_id(landmark.origin, "origin")
             _check_seq(landmark.seq)
             _check_blob(landmark.blob, "blob")
             if landmark.origin == self.agent_id:
@@ -308,7 +305,7 @@ class StateStore:
         self, origin: str, first_seq: int, last_seq: int, limit: int = 1000
     ) -> list[tuple[int, bytes]]:
         """(seq, blob) of ``origin`` with first_seq <= seq <= last_seq, ascending, at most ``limit``."""
-        _check_origin(origin)
+        check_id(origin, "origin")
         _check_seq(first_seq)
         _check_seq(last_seq)
         if not isinstance(limit, int) or limit < 1:
