@@ -1,0 +1,330 @@
+"""MAVLink adapter: one pymavlink connection (udpin:, tcp:, serial, .tlog) read in a thread.
+
+Messages reach the asyncio loop in batches (a deque and one `call_soon_threadsafe` per batch, since
+one wake-up per message caps a process near 10k msg/s). Bad bytes and CRC errors are counted, a
+silent link turns DEGRADED, a failed link is reopened with exponential backoff, and a .tlog replays
+through the same path as a live link, as fast as possible (losing nothing) or at recorded speed.
+"""
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import os
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported earlier without MAVLINK20
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect(mavutil.current_dialect)
+
+log = logging.getLogger(__name__)
+
+LOG_SUFFIXES = (".tlog", ".mavlink", ".raw")
+# Exceptions pymavlink's decoder can raise on hostile bytes despite robust parsing.
+DECODE_ERRORS = (mavutil.mavlink.MAVError, struct.error, ValueError, IndexError, UnicodeDecodeError)
+MAX_CONSECUTIVE_DECODE_ERRORS = 1000
+
+
+class LinkState(enum.Enum):
+    """Where the link stands, as the agent sees it."""
+
+    CONNECTING = "connecting"
+    LIVE = "live"
+    DEGRADED = "degraded"
+    FINISHED = "finished"
+    STOPPED = "stopped"
+
+
+@dataclass
+class LinkStats:
+    """Counters of one source across reconnects (written by the reader thread; `batches` by the loop)."""
+
+    messages: int = 0
+    bad_data: int = 0
+    crc_errors: int = 0
+    decode_errors: int = 0
+    dropped: int = 0
+    batches: int = 0
+    connects: int = 0
+    connect_failures: int = 0
+    link_errors: int = 0
+    timestamp_jumps: int = 0
+
+
+def is_log_file(url: str) -> bool:
+    """True for a recorded telemetry log that pymavlink replays (.tlog and friends)."""
+    return url.lower().endswith(LOG_SUFFIXES)
+
+
+def open_connection(url: str) -> Any:
+    """A pymavlink connection for a connection string; a missing log file raises FileNotFoundError.
+
+    A log is opened with pymavlink's sequential log reader rather than its mmap indexer, which scans
+    the whole file on open and is not meant for streaming.
+    """
+    if is_log_file(url):
+        if not Path(url).is_file():
+            raise FileNotFoundError(f"MAVLink log not found: {url}")
+        return mavutil.mavlogfile(url, robust_parsing=True)
+    return mavutil.mavlink_connection(url, robust_parsing=True)
+
+
+def _crc_errors(conn: Any) -> int:
+    return int(getattr(conn.mav, "total_receive_errors", 0))
+
+
+def read_message(conn: Any, stats: LinkStats) -> Any | None:
+    """The next good message from `conn`, or None when no bytes are waiting (or a log ended).
+
+    BAD_DATA records and decoder exceptions are counted and skipped; CRC errors are pymavlink's count.
+    """
+    failures = 0
+    while True:
+        try:
+            msg = conn.recv_msg()
+        except DECODE_ERRORS as error:
+            stats.decode_errors += 1
+            failures += 1
+            if failures >= MAX_CONSECUTIVE_DECODE_ERRORS:
+                raise OSError(f"MAVLink stream undecodable: {error}") from error
+            continue
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            stats.bad_data += 1
+            continue
+        stats.messages += 1
+        return msg
+
+
+def iter_messages(url: str, stats: LinkStats | None = None) -> Iterator[Any]:
+    """Every good message of a .tlog (or whatever is waiting on a link), through pymavlink's parser.
+
+    Estimators consume this for replays, so a log goes through the same decoding as a live link.
+    """
+    counters = stats if stats is not None else LinkStats()
+    conn = open_connection(url)
+    counters.connects += 1
+    base_crc = counters.crc_errors
+    try:
+        while (msg := read_message(conn, counters)) is not None:
+            counters.crc_errors = base_crc + _crc_errors(conn)
+            yield msg
+        counters.crc_errors = base_crc + _crc_errors(conn)
+    finally:
+        conn.close()
+
+
+class _Stop(Exception):
+    """Internal: the source was asked to stop while its thread waited."""
+
+
+class MavlinkSource:
+    """Runs one MAVLink connection in a thread and hands batches of messages to `on_batch` on the loop.
+
+    `replay_speed` applies to logs only: None replays as fast as the loop consumes (never dropping),
+    1.0 at recorded speed. Live links drop the oldest pending message when `max_pending` is reached.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        loop: asyncio.AbstractEventLoop,
+        on_batch: Callable[[list[Any]], None],
+        *,
+        on_state: Callable[[LinkState], None] | None = None,
+        silence_s: float = 2.0,
+        reconnect_after_s: float = 10.0,
+        replay_speed: float | None = None,
+        backoff_s: tuple[float, float] = (0.5, 8.0),
+        max_pending: int = 10_000,
+        poll_s: float = 0.05,
+        max_replay_gap_s: float = 5.0,
+    ) -> None:
+        if replay_speed is not None and not replay_speed > 0:
+            raise ValueError(f"replay_speed must be > 0 or None, got {replay_speed}")
+        if not 0 < backoff_s[0] <= backoff_s[1]:
+            raise ValueError(f"backoff_s must be (min, max) with 0 < min <= max, got {backoff_s}")
+        if not 0 < silence_s <= reconnect_after_s:
+            raise ValueError(f"need 0 < silence_s <= reconnect_after_s, got {silence_s}, {reconnect_after_s}")
+        if max_pending < 1:
+            raise ValueError(f"max_pending must be >= 1, got {max_pending}")
+        self.url = url
+        self.is_log = is_log_file(url)
+        self.stats = LinkStats()
+        self.state = LinkState.CONNECTING
+        self._loop = loop
+        self._on_batch = on_batch
+        self._on_state = on_state
+        self._silence_s = silence_s
+        self._reconnect_after_s = reconnect_after_s
+        self._replay_speed = replay_speed
+        self._backoff_s = backoff_s
+        self._max_pending = max_pending
+        self._poll_s = poll_s
+        self._max_replay_gap_s = max_replay_gap_s
+        self._pending: deque[Any] = deque()
+        self._lock = threading.Condition()
+        self._wake_scheduled = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"mavlink:{url}", daemon=True)
+
+    def start(self) -> None:
+        """Start the reader thread."""
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Ask the reader to stop and wait for it; the connection is closed by the thread itself."""
+        self._stop.set()
+        with self._lock:
+            self._lock.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    @property
+    def finished(self) -> bool:
+        """True once the thread has ended (log replayed, or stopped)."""
+        return self._thread.ident is not None and not self._thread.is_alive()
+
+    # --- reader thread -------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        delay = self._backoff_s[0]
+        try:
+            while not self._stop.is_set():
+                try:
+                    conn = open_connection(self.url)
+                except OSError as error:  # includes serial.SerialException and a missing log file
+                    self.stats.connect_failures += 1
+                    if self.is_log:
+                        log.error("MAVLink %s: cannot open log (%s)", self.url, error)
+                        self._set_state(LinkState.FINISHED)
+                        return
+                    log.warning("MAVLink %s: cannot open (%s); retry in %.1f s", self.url, error, delay)
+                    self._set_state(LinkState.DEGRADED)
+                    self._wait(delay)
+                    delay = min(2 * delay, self._backoff_s[1])
+                    continue
+                self.stats.connects += 1
+                try:
+                    received = self._pump(conn)
+                except OSError as error:
+                    self.stats.link_errors += 1
+                    received = False
+                    log.warning("MAVLink %s: link error (%s); reconnecting", self.url, error)
+                finally:
+                    conn.close()
+                if self.is_log and not self._stop.is_set():
+                    self._set_state(LinkState.FINISHED)
+                    return
+                if received:
+                    delay = self._backoff_s[0]
+                self._set_state(LinkState.DEGRADED)
+                self._wait(delay)
+                delay = min(2 * delay, self._backoff_s[1])
+        except _Stop:
+            pass
+        self._set_state(LinkState.STOPPED)
+
+    def _pump(self, conn: Any) -> bool:
+        """Read until stopped, a log ends, or the link stays silent too long; True if anything arrived."""
+        base_crc = self.stats.crc_errors
+        received = False
+        last_message = time.monotonic()
+        anchor: tuple[float, float] | None = None  # (recorded time, monotonic time) for paced replay
+        while not self._stop.is_set():
+            msg = read_message(conn, self.stats)
+            self.stats.crc_errors = base_crc + _crc_errors(conn)
+            now = time.monotonic()
+            if msg is None:
+                if self.is_log:
+                    return received
+                silent = now - last_message
+                if silent >= self._reconnect_after_s:
+                    log.warning("MAVLink %s: silent for %.1f s; reconnecting", self.url, silent)
+                    return received
+                if silent >= self._silence_s:
+                    self._set_state(LinkState.DEGRADED)
+                conn.select(self._poll_s)
+                continue
+            received = True
+            last_message = now
+            self._set_state(LinkState.LIVE)
+            if self.is_log and self._replay_speed is not None:
+                anchor = self._pace(msg, anchor, self._replay_speed)
+            self._enqueue(msg)
+        return received
+
+    def _pace(self, msg: Any, anchor: tuple[float, float] | None, speed: float) -> tuple[float, float]:
+        """Sleep until `msg` is due at `speed`; a time stamp that goes back, or jumps further ahead than
+        `max_replay_gap_s` (a pause in the log or a corrupt stamp), re-anchors instead of stalling."""
+        recorded = float(getattr(msg, "_timestamp", 0.0) or 0.0)
+        now = time.monotonic()
+        if anchor is None:
+            return recorded, now
+        gap = recorded - anchor[0]
+        wait = anchor[1] + gap / speed - now
+        if gap < 0 or wait > self._max_replay_gap_s:
+            self.stats.timestamp_jumps += 1
+            return recorded, now
+        if wait > 0:
+            self._wait(wait)
+        return anchor
+
+    def _enqueue(self, msg: Any) -> None:
+        with self._lock:
+            if len(self._pending) >= self._max_pending:
+                if self.is_log:  # a replay waits for the loop rather than lose data
+                    while len(self._pending) >= self._max_pending and not self._stop.is_set():
+                        self._lock.wait(0.1)
+                    if self._stop.is_set():
+                        raise _Stop
+                else:  # in flight the newest data matters most
+                    self._pending.popleft()
+                    self.stats.dropped += 1
+            self._pending.append(msg)
+            schedule = not self._wake_scheduled
+            self._wake_scheduled = True
+        if schedule:
+            self._call_soon(self._deliver)
+
+    def _set_state(self, state: LinkState) -> None:
+        if state is self.state:
+            return
+        self.state = state
+        if self._on_state is not None:
+            self._call_soon(self._on_state, state)
+
+    def _call_soon(self, callback: Callable[..., None], *args: Any) -> None:
+        try:
+            self._loop.call_soon_threadsafe(callback, *args)
+        except RuntimeError as error:  # the loop is closed: nobody is listening any more
+            if not self._stop.is_set():
+                log.warning("MAVLink %s: event loop gone (%s); stopping", self.url, error)
+            self._stop.set()
+
+    def _wait(self, seconds: float) -> None:
+        if self._stop.wait(seconds):
+            raise _Stop
+
+    # --- event-loop side -----------------------------------------------------------------------
+
+    def _deliver(self) -> None:
+        with self._lock:
+            batch = list(self._pending)
+            self._pending.clear()
+            self._wake_scheduled = False
+            self._lock.notify_all()
+        if batch:
+            self.stats.batches += 1
+            self._on_batch(batch)
