@@ -1,0 +1,78 @@
+"""The autopilot estimator against the SITL simulator's truth, frame resets, and bad fields."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drone_agent.navigation.autopilot import AutopilotEstimator
+from drone_agent.navigation.simstate import north_east, simstate_latlon
+from drone_agent.runtime.mavlink_source import iter_messages, mavutil
+
+MAV = mavutil.mavlink
+
+
+def horizontal_errors(log: Path) -> tuple[np.ndarray, AutopilotEstimator, list[float]]:
+    """Per pose of the first local frame: distance to SIMSTATE's true position, in metres.
+
+    SIMSTATE is lat/lng (degE7) without a time field, so each pose is paired with the latest SIMSTATE
+    in the stream; the unknown local origin is fixed by the first pair (one offset, not a fit).
+    """
+    estimator = AutopilotEstimator()
+    truth: tuple[float, float] | None = None
+    pairs: list[tuple[float, float, float, float]] = []
+    frame_starts: list[float] = []
+    for msg in iter_messages(str(log)):
+        if msg.get_type() == "SIMSTATE":
+            truth = simstate_latlon(msg)
+        pose = estimator.update(msg)
+        if pose is None or truth is None:
+            continue
+        if pose.frame != len(frame_starts):
+            frame_starts.append(pose.time)
+        if pose.frame == 0:
+            pairs.append((pose.north, pose.east, *truth))
+    origin = pairs[0][2:]
+    true_ne = np.array([north_east(lat, lon, origin) for _, _, lat, lon in pairs])
+    estimated = np.array([(n, e) for n, e, _, _ in pairs])
+    offset = estimated[0] - true_ne[0]
+    return np.linalg.norm(estimated - true_ne - offset, axis=1), estimator, frame_starts
+
+
+def test_autopilot_estimate_tracks_simstate_truth(mavlink_dir: Path) -> None:
+    errors, estimator, frame_starts = horizontal_errors(mavlink_dir / "sitl-vtol.tlog")
+    median, p95, worst = np.median(errors), np.percentile(errors, 95), errors.max()
+    print(f"\nLOCAL_POSITION_NED vs SIMSTATE over {len(errors)} poses: median {median:.2f} m, "
+          f"p95 {p95:.2f} m, max {worst:.2f} m; skipped {dict(estimator.skipped)}")
+    # Measured: median 1.36, p95 4.55, max 22.3 m. The max is the pose at boot 707.477 s, after a
+    # telemetry gap: the latest SIMSTATE in the stream is then 0.9 s older (22 m at ~25 m/s), a
+    # pairing artefact, not estimator error. The bounds leave ~50% headroom over what was measured.
+    assert len(errors) > 600  # frame 0 lasts 177 s of a ~4 Hz stream: 679 poses
+    assert median < 2.0
+    assert p95 < 7.0
+    assert worst < 35.0
+
+
+def test_origin_reset_on_landing_starts_a_new_frame(mavlink_dir: Path) -> None:
+    """ArduPilot resets home and the local origin at 'Land complete' (boot time 785.5 s): one new frame."""
+    _, estimator, frame_starts = horizontal_errors(mavlink_dir / "sitl-vtol.tlog")
+    assert estimator.frame == 1
+    assert 785.0 < frame_starts[0] < 786.0
+
+
+def test_needs_attitude_and_finite_fields() -> None:
+    est = AutopilotEstimator()
+    assert est.update(MAV.MAVLink_local_position_ned_message(1000, 1, 2, -3, 0, 0, 0)) is None
+    est.update(MAV.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0))
+    pose = est.update(MAV.MAVLink_local_position_ned_message(1100, 1, 2, -3, 0, 0, 0))
+    assert pose is not None and (pose.north, pose.east, pose.down, pose.yaw) == (1, 2, -3, 0.3)
+    assert pose.time == 1.1
+    assert est.update(MAV.MAVLink_local_position_ned_message(1200, math.nan, 2, -3, 0, 0, 0)) is None
+    assert est.update(MAV.MAVLink_local_position_ned_message(1200, 1, 2, -3, 0, math.inf, 0)) is None
+    assert est.update(MAV.MAVLink_local_position_ned_message(1100, 1, 2, -3, 0, 0, 0)) is None
+    est.update(MAV.MAVLink_attitude_message(1300, math.nan, 0.2, 0.3, 0, 0, 0))
+    after = est.update(MAV.MAVLink_local_position_ned_message(1400, 1, 2, -3, 0, 0, 0))
+    assert after is not None and after.roll == 0.1  # the bad ATTITUDE did not replace the good one
+    assert dict(est.skipped) == {"no_attitude": 1, "non_finite": 3, "time_not_increasing": 1}
+    assert est.frame == 0
