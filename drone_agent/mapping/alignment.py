@@ -83,5 +83,5 @@ def spread_batch(model: Model, points: np.ndarray) -> np.ndarray:
 def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
                     b: np.ndarray) -> np.ndarray:
     """Distances |R·a + T - b| for h hypotheses against n matches: shape (h, n)."""
-    mapped = np.einsum("hij,nj->hni", rotation, a) + translation[:, None, :]
-    return np.linalg.norm(mapped - b[None, :, :], axis=-1)
+    offset = (a @ np.swapaxes(rotation, -1, -2)) + (translation[:, None, :] - b[None, :, :])
+    return np.sqrt(np.sum(offset * offset, axis=-1))

@@ -1,0 +1,153 @@
+"""The global map: known frames recovered, chains placed through peers, one hash for one set."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drone_agent.mapping.global_map import GlobalMap, GlobalMapBuilder, build_global_map
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.synthetic import World, observe, random_pose, random_world
+from drone_agent.mapping.transform import RigidTransform
+
+
+def frame_error(found: RigidTransform, truth: RigidTransform, probe: np.ndarray) -> tuple[float, float]:
+    """Rotation error in degrees and worst displacement of the probe points in metres."""
+    return (math.degrees(found.rotation_angle_to(truth)),
+            float(np.max(np.linalg.norm(found.apply(probe) - truth.apply(probe), axis=1))))
+
+
+def strip_scene(seed: int, windows: list[tuple[float, float]], noise_m: float = 0.0,
+                wrong: float = 0.3) -> tuple[World, dict[str, RigidTransform], list[MapLandmark]]:
+    """Origins o0, o1, ... each seeing every place whose north coordinate lies in its window."""
+    rng = np.random.default_rng(seed)
+    world = random_world(rng, 300, (1000.0, 250.0))
+    truths: dict[str, RigidTransform] = {}
+    landmarks: list[MapLandmark] = []
+    for k, (low, high) in enumerate(windows):
+        name = f"o{k}"
+        truths[name] = random_pose(rng, 300.0)
+        inside = np.nonzero((world.positions[:, 0] >= low) & (world.positions[:, 0] < high))[0]
+        landmarks += observe(world, name, inside, truths[name], rng, noise_m, wrong)
+    return world, truths, landmarks
+
+
+def root_from(truths: dict[str, RigidTransform], root: str, origin: str) -> RigidTransform:
+    """root_from_origin implied by the origin_from_world truths."""
+    return truths[root].compose(truths[origin].inverse())
+
+
+def test_pair_with_60_percent_wrong_matches_is_recovered_within_half_degree_and_20cm() -> None:
+    rng = np.random.default_rng(5)
+    world = random_world(rng, 200, (300.0, 300.0))
+    truth_a, truth_b = random_pose(rng, 300.0), random_pose(rng, 300.0)
+    landmarks = (observe(world, "a", range(100), truth_a, rng)
+                 + observe(world, "b", range(100), truth_b, rng, wrong_fraction=0.6))
+    global_map = build_global_map(landmarks)
+    stats = global_map.pairs[("a", "b")]
+    assert stats.accepted and stats.b_from_a is not None
+    assert stats.candidates == 100 and stats.inliers == 40
+    angle, offset = frame_error(stats.b_from_a, truth_b.compose(truth_a.inverse()), world.positions)
+    assert angle <= 0.5 and offset <= 0.2
+    assert global_map.frames["b"].root == "a"
+    shared = [lm for lm in global_map.landmarks if len(lm.sources) == 2]
+    assert len(shared) == 40 and all({o for o, _ in lm.sources} == {"a", "b"} for lm in shared)
+    assert len(global_map.landmarks) == 200 - 40
+
+
+def test_chain_places_c_through_b_when_a_and_c_share_nothing() -> None:
+    _, truths, landmarks = strip_scene(7, [(0, 380), (300, 700), (620, 1000)])
+    global_map = build_global_map(landmarks)
+    assert global_map.pairs[("o0", "o2")].candidates == 0
+    assert not global_map.pairs[("o0", "o2")].accepted
+    assert global_map.pairs[("o0", "o1")].accepted and global_map.pairs[("o1", "o2")].accepted
+    frame = global_map.frames["o2"]
+    assert frame.root == "o0" and frame.parent == "o1"
+    probe = np.array([[x, y, 0.0] for x in (0.0, 500.0, 1000.0) for y in (0.0, 250.0)])
+    angle, offset = frame_error(frame.root_from_origin, root_from(truths, "o0", "o2"),
+                                truths["o2"].apply(probe))
+    assert angle <= 0.5 and offset <= 0.2
+
+
+def test_unlinked_origin_stays_in_its_own_frame() -> None:
+    _, _, landmarks = strip_scene(8, [(0, 400), (300, 700), (800, 1000)])
+    global_map = build_global_map(landmarks)
+    assert global_map.frames["o1"].root == "o0"
+    assert global_map.frames["o2"].root == "o2"
+    assert all(lm.frame == "o2" for lm in global_map.landmarks if lm.sources[0][0] == "o2")
+
+
+def random_chunks(rng: np.random.Generator, items: list[MapLandmark]) -> list[list[MapLandmark]]:
+    order = rng.permutation(len(items))
+    cuts = np.sort(rng.choice(np.arange(1, len(items)), size=3, replace=False))
+    return [[items[i] for i in part] for part in np.split(order, cuts)]
+
+
+def test_twenty_arrival_orders_give_one_hash_one_shot_and_incremental() -> None:
+    windows = [(0, 300), (200, 500), (400, 700), (100, 400)]
+    _, _, landmarks = strip_scene(11, windows, noise_m=0.5, wrong=0.4)
+    reference = build_global_map(landmarks)
+    assert sum(s.accepted for s in reference.pairs.values()) >= 4
+    assert len({f.root for f in reference.frames.values()}) == 1
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        shuffled = [landmarks[i] for i in rng.permutation(len(landmarks))]
+        one_shot = build_global_map(shuffled)
+        builder = GlobalMapBuilder()
+        for chunk in random_chunks(rng, shuffled):
+            builder.add(chunk)
+            builder.build()
+        incremental = builder.build()
+        assert one_shot.digest == incremental.digest == reference.digest
+        assert one_shot.canonical == incremental.canonical == reference.canonical
+
+
+def test_incremental_add_recomputes_only_pairs_touching_the_changed_origin() -> None:
+    windows = [(0, 300), (200, 500), (400, 700), (600, 900), (750, 1000)]
+    _, truths, landmarks = strip_scene(13, windows)
+    late = [lm for lm in landmarks if lm.origin == "o2" and lm.seq == 20]
+    builder = GlobalMapBuilder()
+    builder.add([lm for lm in landmarks if lm not in late])
+    before = builder.build()
+    assert builder.pairs_recomputed == 10
+    assert builder.add(late) == 1
+    after = builder.build()
+    assert builder.pairs_recomputed == 4
+    assert after.digest != before.digest
+    assert after.canonical == build_global_map(landmarks).canonical
+    assert builder.add(late) == 0 and builder.duplicates == 1
+    assert builder.build() is after
+
+
+def test_hash_ignores_float_noise_below_rounding() -> None:
+    _, _, landmarks = strip_scene(14, [(0, 400), (300, 700)])
+    nudged = [MapLandmark(lm.origin, lm.seq, lm.position + 1e-9, lm.histogram) for lm in landmarks]
+    assert build_global_map(nudged).digest == build_global_map(landmarks).digest
+
+
+def test_conflicting_records_are_counted_and_resolved_independently_of_order() -> None:
+    _, _, landmarks = strip_scene(15, [(0, 400), (300, 700)])
+    original = landmarks[3]
+    forged = MapLandmark(original.origin, original.seq, original.position + 40.0, original.histogram)
+    maps: list[GlobalMap] = []
+    for first, second in ((original, forged), (forged, original)):
+        builder = GlobalMapBuilder()
+        builder.add(landmarks[:3] + [first] + landmarks[4:])
+        builder.add([second])
+        assert builder.conflicts == 1
+        maps.append(builder.build())
+    assert maps[0].digest == maps[1].digest
+
+
+def test_wrong_input_types_are_refused() -> None:
+    with pytest.raises(TypeError):
+        GlobalMapBuilder().add([("a", 1)])  # type: ignore[list-item]
+
+
+def test_empty_and_single_origin_sets_build() -> None:
+    assert build_global_map([]).landmarks == []
+    _, _, landmarks = strip_scene(16, [(0, 400)])
+    solo = build_global_map(landmarks)
+    assert solo.frames["o0"].root == "o0" and solo.pairs == {}
+    assert len(solo.landmarks) == len(landmarks) and all(len(lm.sources) == 1 for lm in solo.landmarks)

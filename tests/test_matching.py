@@ -1,0 +1,57 @@
+"""Candidate matching: Eq. 1 threshold, mutual-best and top-k, same correlations as OpenCV."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from drone_agent.mapping.matching import match_candidates
+from drone_agent.mapping.synthetic import random_histograms
+from drone_agent.perception.descriptor import normalised
+
+
+def noisy_copies(rng: np.random.Generator, hists: np.ndarray, sigma: float) -> np.ndarray:
+    return np.clip(hists + rng.normal(0, sigma, hists.shape), 0, 255).astype(np.uint8)
+
+
+def test_mutual_best_pairs_each_copy_with_its_original() -> None:
+    rng = np.random.default_rng(1)
+    a = random_histograms(rng, 40)
+    order = rng.permutation(40)
+    b = noisy_copies(rng, a[order], 6.0)
+    found = match_candidates(normalised(a), normalised(b))
+    assert len(found) == 40
+    assert np.array_equal(order[found.index_b], found.index_a)
+    for i, j, value in zip(found.index_a, found.index_b, found.correlation):
+        expected = cv2.compareHist(a[i].astype(np.float32), b[j].astype(np.float32), cv2.HISTCMP_CORREL)
+        assert abs(value - expected) < 1e-5
+
+
+def test_threshold_drops_unrelated_histograms() -> None:
+    rng = np.random.default_rng(2)
+    a, b = random_histograms(rng, 30), random_histograms(rng, 30)
+    assert len(match_candidates(normalised(a), normalised(b), min_correlation=0.6)) == 0
+    loose = match_candidates(normalised(a), normalised(b), min_correlation=-1.0)
+    assert len(loose) > 0 and np.all(loose.correlation < 0.6)
+
+
+def test_mutual_keeps_one_of_two_lookalikes_and_top_k_keeps_both() -> None:
+    rng = np.random.default_rng(3)
+    base = random_histograms(rng, 5)
+    twin = noisy_copies(rng, base[:1], 4.0)
+    a = base
+    b = np.vstack([noisy_copies(rng, base[:1], 4.0), twin, base[1:]])
+    mutual = match_candidates(normalised(a), normalised(b))
+    row_zero = mutual.index_b[mutual.index_a == 0]
+    assert row_zero.size == 1
+    wide = match_candidates(normalised(a), normalised(b), top_k=2, mutual=False)
+    assert set(wide.index_b[wide.index_a == 0].tolist()) == {0, 1}
+
+
+def test_empty_sides_and_bad_parameters() -> None:
+    some = normalised(random_histograms(np.random.default_rng(4), 3))
+    assert len(match_candidates(some, np.zeros((0, 512), dtype=np.float32))) == 0
+    with pytest.raises(ValueError):
+        match_candidates(some, some, top_k=0)
+    with pytest.raises(ValueError):
+        match_candidates(some, some, min_correlation=1.5)
