@@ -1,0 +1,256 @@
+"""The simulated ground, the nadir camera that renders it, and the routes drones fly over it."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned
+from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.render import Camera, pixel_to_ground, project_ground, render
+from tools.swarm_sim.routes import (assign_routes, attitude_for_acceleration, lawnmower_waypoints,
+                                    route_through)
+from tools.swarm_sim.world import (OUTSIDE_COLOUR, WorldInfo, generate_world, open_world, sidecar_path,
+                                   world_info_for, write_world)
+
+
+@pytest.fixture(scope="module")
+def world_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 4-drone world written once for the module."""
+    info = world_info_for(area_layout(4), seed=11)
+    return write_world(tmp_path_factory.mktemp("world") / "world.npy", info)
+
+
+def _unit_histograms(tiles: list[np.ndarray]) -> np.ndarray:
+    rows = []
+    for tile in tiles:
+        hist = cv2.calcHist([np.ascontiguousarray(tile)], [0, 1, 2], None, [8, 8, 8], [0, 256] * 3).ravel()
+        hist -= hist.mean()
+        rows.append(hist / np.linalg.norm(hist))
+    return np.array(rows)
+
+
+# --- world ---------------------------------------------------------------------------------------
+
+def test_world_is_deterministic_for_a_seed_and_differs_across_seeds() -> None:
+    layout = area_layout(1, cell_m=60.0, margin_m=20.0)
+    first = generate_world(world_info_for(layout, seed=5))
+    again = generate_world(world_info_for(layout, seed=5))
+    other = generate_world(world_info_for(layout, seed=6))
+    assert first.shape == (400, 400, 3) and first.dtype == np.uint8
+    assert np.array_equal(first, again)
+    assert np.mean(first != other) > 0.5
+
+
+def test_world_has_several_dominant_colours_and_the_promised_objects(world_file: Path) -> None:
+    image, _ = open_world(world_file)
+    small = cv2.resize(np.asarray(image), (680, 680), interpolation=cv2.INTER_AREA).reshape(-1, 3).astype(int)
+    coarse = small // 64
+    shares = np.bincount(coarse[:, 0] * 16 + coarse[:, 1] * 4 + coarse[:, 2], minlength=64) / len(coarse)
+    assert (shares >= 0.01).sum() >= 5, "expected several distinct dominant colours"
+    b, g, r = small[:, 0], small[:, 1], small[:, 2]
+    greens = np.mean((g > r + 10) & (g > b + 10))
+    yellows = np.mean((r > b + 25) & (g > b + 15))
+    blue_roofs = np.mean(b > r + 60)
+    assert greens > 0.1 and yellows > 0.05 and blue_roofs > 0.0005, (greens, yellows, blue_roofs)
+    assert small.std(axis=0).min() > 10, "the ground must not be flat"
+
+
+def test_colour_histograms_of_distinct_ground_are_often_alike(world_file: Path) -> None:
+    image, info = open_world(world_file)
+    tiles = [image[r:r + 360, c:c + 480] for r in range(0, info.height_px - 360, 360)
+             for c in range(0, info.width_px - 480, 480)]
+    corr = _unit_histograms(tiles) @ _unit_histograms(tiles).T
+    pairs = corr[np.triu_indices(len(tiles), 1)]
+    fooled = float(np.mean(pairs > 0.6))
+    assert len(tiles) >= 30
+    assert 0.2 < fooled < 0.98, f"share of distinct tiles passing the paper's 0.6: {fooled:.2f}"
+    assert float(np.mean(pairs > 0.99)) < 0.05, "tiles must not be copies of each other"
+
+
+def test_world_opens_as_a_read_only_memmap_with_its_sidecar(world_file: Path) -> None:
+    image, info = open_world(world_file)
+    assert isinstance(image, np.memmap) and not image.flags.writeable
+    with pytest.raises(ValueError):
+        image[0, 0, 0] = 1
+    assert info == WorldInfo(0.25, image.shape[1], image.shape[0], 11)
+    assert info.extent_east_m == pytest.approx(image.shape[1] * 0.25)
+
+
+def test_world_pixel_mapping_round_trips_and_puts_north_up() -> None:
+    info = WorldInfo(0.5, 200, 100, 0)
+    assert np.allclose(info.world_to_pixel(np.array([0.25, 0.25])), [0.0, 99.0])
+    pts = np.array([[10.0, 3.0], [49.0, 99.0]])
+    assert np.allclose(info.pixel_to_world(info.world_to_pixel(pts)), pts)
+    north_more = info.world_to_pixel(np.array([[10.0, 5.0], [20.0, 5.0]]))
+    assert north_more[1, 1] < north_more[0, 1]
+
+
+def test_open_world_rejects_bad_files_with_a_clear_error(tmp_path: Path) -> None:
+    missing = tmp_path / "none.npy"
+    with pytest.raises(ValueError, match="sidecar"):
+        open_world(missing)
+    path = tmp_path / "w.npy"
+    np.save(path, np.zeros((4, 9, 3), np.uint8))
+    sidecar_path(path).write_text('{"metres_per_pixel": 0.25, "width_px": 8, "height_px": 4, "seed": 1}')
+    with pytest.raises(ValueError, match="sidecar says"):
+        open_world(path)
+    path.write_bytes(b"not a numpy file")
+    with pytest.raises(ValueError, match="cannot map"):
+        open_world(path)
+    sidecar_path(path).write_text("{broken")
+    with pytest.raises(ValueError, match="sidecar"):
+        open_world(path)
+
+
+def test_layout_gives_each_drone_its_own_area_with_shared_edges() -> None:
+    layout = area_layout(10, cell_m=200.0, margin_m=100.0)
+    assert len(layout.areas) == 10
+    for area in layout.areas:
+        assert area.north_min >= 100.0 and area.east_min >= 100.0
+        assert area.north_max <= layout.extent_north_m - 100.0 and area.east_max <= layout.extent_east_m - 100.0
+    first, second = layout.areas[0], layout.areas[1]
+    assert first.east_max == second.east_min and first.north_min == second.north_min
+    with pytest.raises(ValueError):
+        area_layout(0)
+
+
+# --- camera --------------------------------------------------------------------------------------
+
+def _marker_world(mark_ne: tuple[float, float]) -> tuple[np.ndarray, WorldInfo]:
+    """A plain grey ground (400 m square at 0.25 m/px) with one red disc of 0.75 m radius at mark_ne."""
+    info = WorldInfo(0.25, 1600, 1600, 0)
+    world = np.full((1600, 1600, 3), 120, np.uint8)
+    col, row = info.world_to_pixel(np.array(mark_ne))
+    cv2.circle(world, (int(round(col * 16)), int(round(row * 16))), 3 * 16, (0, 0, 255), -1, cv2.LINE_AA,
+               shift=4)
+    return world, info
+
+
+def _red_centroid(frame: np.ndarray) -> np.ndarray:
+    redness = np.clip(frame[..., 2].astype(float) - frame[..., 1].astype(float), 0, None)
+    assert redness.sum() > 0, "marker not visible"
+    rows, cols = np.indices(redness.shape)
+    return np.array([(cols * redness).sum(), (rows * redness).sum()]) / redness.sum()
+
+
+@pytest.mark.parametrize(("yaw_deg", "offset_ne", "expected_du_dv"), [
+    (0.0, (10.0, 0.0), (0.0, -1.0)),     # north of a north-facing drone: straight up in the image
+    (0.0, (0.0, 10.0), (1.0, 0.0)),      # east of it: to the right
+    (90.0, (0.0, 10.0), (0.0, -1.0)),    # east of an east-facing drone: up
+    (90.0, (10.0, 0.0), (-1.0, 0.0)),    # north of it: to the left
+])
+def test_level_camera_puts_a_marker_where_the_pinhole_model_says(
+        yaw_deg: float, offset_ne: tuple[float, float], expected_du_dv: tuple[float, float]) -> None:
+    drone = np.array([200.0, 200.0, -80.0])
+    world, info = _marker_world((200.0 + offset_ne[0], 200.0 + offset_ne[1]))
+    camera = Camera.from_hfov(640, 480, 70.0)
+    frame = render(world, info, camera, drone, 0.0, 0.0, math.radians(yaw_deg))
+    shift = camera.fx * 10.0 / 80.0
+    expected = np.array([camera.cx, camera.cy]) + shift * np.array(expected_du_dv)
+    assert np.allclose(_red_centroid(frame), expected, atol=0.5)
+
+
+def test_tilted_camera_renders_the_marker_at_its_projection() -> None:
+    mark = (215.0, 190.0)
+    world, info = _marker_world(mark)
+    camera = Camera.from_hfov(640, 480, 70.0)
+    pose = (np.array([205.0, 200.0, -95.0]), 0.08, -0.12, 2.3)
+    expected = project_ground(camera, *pose, np.array(mark))
+    assert 0 < expected[0] < 640 and 0 < expected[1] < 480
+    assert np.allclose(_red_centroid(render(world, info, camera, *pose)), expected, atol=0.5)
+    assert np.allclose(pixel_to_ground(camera, *pose, expected), mark, atol=1e-9)
+
+
+def test_camera_beyond_the_world_sees_the_outside_colour_and_bad_poses_raise() -> None:
+    world, info = _marker_world((200.0, 200.0))
+    camera = Camera.from_hfov(64, 48, 70.0)
+    far = render(world, info, camera, np.array([5000.0, 5000.0, -80.0]), 0.0, 0.0, 0.0)
+    assert np.all(far == np.array(OUTSIDE_COLOUR, np.uint8))
+    with pytest.raises(ValueError):
+        render(world, info, camera, np.array([200.0, 200.0, 5.0]), 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        render(world, info, camera, np.array([np.nan, 200.0, -80.0]), 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        render(world, info, camera, np.array([200.0, 200.0, -80.0]), 1.4, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        Camera.from_hfov(640, 480, 0.0)
+
+
+def test_render_on_the_generated_world_sees_textured_ground(world_file: Path) -> None:
+    image, info = open_world(world_file)
+    frame = render(image, info, Camera.from_hfov(), np.array([340.0, 340.0, -90.0]), 0.02, -0.05, 1.0)
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+    assert frame.reshape(-1, 3).std(axis=0).min() > 5
+
+
+# --- routes --------------------------------------------------------------------------------------
+
+def test_attitude_tilts_the_thrust_toward_the_acceleration() -> None:
+    a = 9.80665 * math.tan(math.radians(10.0))
+    roll, pitch = attitude_for_acceleration(np.array([a, 0.0, 0.0]), 0.0)
+    assert math.degrees(pitch) == pytest.approx(-10.0) and roll == pytest.approx(0.0, abs=1e-12)
+    roll, pitch = attitude_for_acceleration(np.array([0.0, a, 0.0]), 0.0)
+    assert math.degrees(roll) == pytest.approx(10.0) and pitch == pytest.approx(0.0, abs=1e-12)
+    roll, pitch = attitude_for_acceleration(np.array([0.0, a, 0.0]), math.pi / 2)
+    assert math.degrees(pitch) == pytest.approx(-10.0) and roll == pytest.approx(0.0, abs=1e-12)
+
+
+def test_route_attitude_and_derivatives_are_consistent_with_its_acceleration() -> None:
+    routes = assign_routes(area_layout(3), seed=4, duration_s=120.0)
+    h = 1e-3
+    for route in routes:
+        for t in np.linspace(0.0, route.end_time, 97):
+            pose = route.pose_at(float(t))
+            thrust_world = body_to_ned(pose.roll, pose.pitch, pose.yaw) @ pose.specific_force_body
+            assert np.allclose(thrust_world, pose.acceleration - GRAVITY_NED, atol=1e-9)
+            assert np.allclose(pose.specific_force_body[:2], 0.0, atol=1e-9)
+            before, after = route.pose_at(float(t) - h), route.pose_at(float(t) + h)
+            assert np.allclose((after.position - before.position) / (2 * h), pose.velocity, atol=1e-4)
+            assert np.allclose((after.velocity - before.velocity) / (2 * h), pose.acceleration, atol=1e-4)
+            assert math.hypot(pose.roll, pose.pitch) < math.radians(30)
+
+
+def test_route_flies_its_waypoints_at_speed_and_stops_at_the_end() -> None:
+    waypoints = np.array([[0.0, 0.0], [300.0, 0.0], [300.0, 300.0]])
+    route = route_through("test", waypoints, speed=8.0, altitude_m=90.0, sigma_s=2.0)
+    assert np.allclose(route.pose_at(0.0).velocity, 0.0, atol=0.1)
+    middle = route.pose_at(route.event_times[0] + 300.0 / 8.0 / 2)
+    assert np.allclose(middle.velocity, [8.0, 0.0, 0.0], atol=1e-6)
+    assert middle.yaw == pytest.approx(0.0, abs=1e-9) and middle.position[2] == -90.0
+    end = route.pose_at(route.end_time + 10.0)
+    assert np.allclose(end.position[:2], [300.0, 300.0], atol=1e-3)
+    assert end.yaw == pytest.approx(math.pi / 2)
+    with pytest.raises(ValueError):
+        route_through("bad", np.array([[0.0, 0.0]]), 8.0, 90.0)
+    with pytest.raises(ValueError):
+        route.pose_at(float("nan"))
+
+
+def test_assigned_routes_are_seeded_in_range_and_neighbours_see_common_ground() -> None:
+    layout = area_layout(4)
+    routes = assign_routes(layout, seed=9, duration_s=150.0)
+    again = assign_routes(layout, seed=9, duration_s=150.0)
+    assert [r.kind for r in routes] == ["lawnmower", "loop", "random", "lawnmower"]
+    assert all(np.array_equal(a.delta_v, b.delta_v) for a, b in zip(routes, again))
+    times = np.linspace(0.0, 150.0, 600)
+    for route in routes:
+        assert 60.0 <= route.altitude_m <= 120.0
+        speeds = np.array([np.hypot(*route.pose_at(float(t)).velocity[:2]) for t in times[::20]])
+        assert speeds.max() <= 12.0 + 1e-9
+        assert route.end_time >= 150.0
+    tracks = [r.track(times)[:, :2] for r in routes]
+    half_footprint = min(r.altitude_m for r in routes) * math.tan(math.radians(35.0))
+    for a, b in [(0, 1), (0, 2), (1, 3), (2, 3)]:
+        gap = np.min(np.linalg.norm(tracks[a][:, None] - tracks[b][None, :], axis=2))
+        assert gap < 2 * half_footprint, f"drones {a} and {b} never see common ground"
+
+
+def test_lawnmower_strips_reach_both_edges_of_the_area() -> None:
+    area = area_layout(1, cell_m=200.0, margin_m=0.0).areas[0]
+    points = lawnmower_waypoints(area, spacing_m=70.0, along_north=True)
+    assert points[:, 1].min() == area.east_min and points[:, 1].max() == area.east_max
+    assert len(points) == 2 * 4

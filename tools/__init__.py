@@ -1,0 +1,1 @@
+"""Developer and simulation tools: swarm-sim and benchmarks."""

@@ -1,0 +1,1 @@
+"""The simulated world and hardware behind swarm-sim: ground, camera, routes, autopilot, truth, report."""

@@ -1,0 +1,227 @@
+"""Seeded drone routes (lawnmower strips, loops, random waypoints) as pure functions t -> true pose.
+
+A route is a piecewise-constant velocity through its waypoints smoothed by a Gaussian in time (width
+sigma): position, velocity, acceleration and jerk then have closed forms, and the attitude is the one a
+multirotor needs to produce that acceleration (thrust along body -z, heading along the course).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned, wrap_angle
+from tools.swarm_sim.layout import AreaLayout, DroneArea
+
+ROUTE_KINDS = ("lawnmower", "loop", "random")
+_ERF = np.vectorize(math.erf, otypes=[float])
+_RATE_STEP_S = 1e-3
+_MIN_COURSE_SPEED = 1e-3
+
+
+@dataclass(frozen=True)
+class TruePose:
+    """The true state at time t in the WORLD frame (NED metres, radians, body FRD)."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    roll: float
+    pitch: float
+    yaw: float
+    body_rates: np.ndarray
+    specific_force_body: np.ndarray
+
+
+def attitude_for_acceleration(acceleration: np.ndarray, yaw: float) -> tuple[float, float]:
+    """(roll, pitch) that point the thrust (body -z) along the specific force a - g, at the given heading."""
+    force = np.asarray(acceleration, dtype=np.float64) - GRAVITY_NED
+    c, s = math.cos(yaw), math.sin(yaw)
+    down = -force / np.linalg.norm(force)
+    n_x = c * down[0] + s * down[1]
+    n_y = -s * down[0] + c * down[1]
+    return math.asin(max(-1.0, min(1.0, -n_y))), math.atan2(n_x, down[2])
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """p(t) = start + sum_k dv_k * sigma * Psi((t - t_k) / sigma), Psi(z) = z*Phi(z) + phi(z); constant altitude."""
+
+    kind: str
+    start_ne: np.ndarray
+    altitude_m: float
+    sigma_s: float
+    event_times: np.ndarray
+    delta_v: np.ndarray
+
+    @property
+    def end_time(self) -> float:
+        """When the drone has (practically) stopped over its last waypoint."""
+        return float(self.event_times[-1] + 4 * self.sigma_s)
+
+    def _kinematics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Horizontal position, velocity, acceleration (T, 2) at times t (T,)."""
+        z = (np.asarray(t, dtype=np.float64)[:, None] - self.event_times[None, :]) / self.sigma_s
+        pdf = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+        cdf = 0.5 * (1.0 + _ERF(z / math.sqrt(2.0)))
+        pos = self.start_ne + (self.sigma_s * (z * cdf + pdf)) @ self.delta_v
+        vel = cdf @ self.delta_v
+        acc = (pdf / self.sigma_s) @ self.delta_v
+        return pos, vel, acc
+
+    def track(self, times: np.ndarray) -> np.ndarray:
+        """True world NED positions (T, 3) at many times, for plots and coverage."""
+        pos, _, _ = self._kinematics(np.asarray(times, dtype=np.float64).reshape(-1))
+        return np.column_stack([pos, np.full(len(pos), -self.altitude_m)])
+
+    def _course(self, t: float, velocity: np.ndarray) -> float:
+        """Heading along the velocity; at (near) rest, the heading of the first or last leg."""
+        if float(np.hypot(*velocity)) > _MIN_COURSE_SPEED:
+            return math.atan2(float(velocity[1]), float(velocity[0]))
+        leg = self.delta_v[0] if t < self.event_times[0] else -self.delta_v[-1]
+        return math.atan2(float(leg[1]), float(leg[0]))
+
+    def _euler(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:
+        pos, vel, acc = (row[0] for row in self._kinematics(np.array([t])))
+        yaw = self._course(t, vel)
+        acc3 = np.array([acc[0], acc[1], 0.0])
+        roll, pitch = attitude_for_acceleration(acc3, yaw)
+        return (np.array([pos[0], pos[1], -self.altitude_m]), np.array([vel[0], vel[1], 0.0]), acc3,
+                roll, pitch, yaw)
+
+    def pose_at(self, t: float) -> TruePose:
+        """The true pose at time t (seconds from the route's clock origin)."""
+        if not math.isfinite(t):
+            raise ValueError(f"time must be finite, got {t}")
+        position, velocity, acceleration, roll, pitch, yaw = self._euler(t)
+        *_, r0, p0, y0 = self._euler(t - _RATE_STEP_S)
+        *_, r1, p1, y1 = self._euler(t + _RATE_STEP_S)
+        d_roll = (r1 - r0) / (2 * _RATE_STEP_S)
+        d_pitch = (p1 - p0) / (2 * _RATE_STEP_S)
+        d_yaw = wrap_angle(y1 - y0) / (2 * _RATE_STEP_S)
+        sr, cr = math.sin(roll), math.cos(roll)
+        sp, cp = math.sin(pitch), math.cos(pitch)
+        rates = np.array([d_roll - d_yaw * sp, d_pitch * cr + d_yaw * sr * cp, -d_pitch * sr + d_yaw * cr * cp])
+        force_body = body_to_ned(roll, pitch, yaw).T @ (acceleration - GRAVITY_NED)
+        return TruePose(t, position, velocity, acceleration, roll, pitch, yaw, rates, force_body)
+
+
+def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: float,
+                  sigma_s: float = 2.5, lead_s: float | None = None) -> Route:
+    """A route that hovers at the first waypoint, flies the legs at `speed`, and stops at the last one."""
+    pts = np.asarray(waypoints, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
+        raise ValueError("waypoints must be a finite (n >= 2, 2) array")
+    if not (0 < speed <= 30 and 5 <= altitude_m <= 500 and 0.2 <= sigma_s <= 20):
+        raise ValueError(f"speed {speed}, altitude {altitude_m} or sigma {sigma_s} out of range")
+    legs = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(legs, axis=1)
+    keep = lengths > 1e-6
+    legs, lengths = legs[keep], lengths[keep]
+    if len(legs) == 0:
+        raise ValueError("waypoints must not all coincide")
+    velocities = legs / lengths[:, None] * speed
+    start = 3 * sigma_s if lead_s is None else lead_s
+    times = start + np.concatenate([[0.0], np.cumsum(lengths / speed)])
+    delta_v = np.diff(np.vstack([np.zeros(2), velocities, np.zeros(2)]), axis=0)
+    return Route(kind, pts[0].copy(), float(altitude_m), float(sigma_s), times, delta_v)
+
+
+def lawnmower_waypoints(area: DroneArea, spacing_m: float, along_north: bool) -> np.ndarray:
+    """Strips across the whole area (edges included, so neighbours' footprints overlap), boustrophedon order."""
+    height = area.north_max - area.north_min
+    width = area.east_max - area.east_min
+    across_len = width if along_north else height
+    n_strips = max(2, math.ceil(across_len / spacing_m) + 1)
+    offsets = np.linspace(0.0, across_len, n_strips)
+    points = []
+    for i, off in enumerate(offsets):
+        ends = [0.0, height if along_north else width]
+        if i % 2:
+            ends.reverse()
+        for along in ends:
+            if along_north:
+                points.append((area.north_min + along, area.east_min + off))
+            else:
+                points.append((area.north_min + off, area.east_min + along))
+    return np.array(points)
+
+
+def loop_waypoints(area: DroneArea, inset_m: float) -> np.ndarray:
+    """One lap of a chamfered rectangle just inside the area's edges, back to the start."""
+    n0, n1 = area.north_min + inset_m, area.north_max - inset_m
+    e0, e1 = area.east_min + inset_m, area.east_max - inset_m
+    cut = 0.15 * min(n1 - n0, e1 - e0)
+    lap = [(n0, e0 + cut), (n0, e1 - cut), (n0 + cut, e1), (n1 - cut, e1), (n1, e1 - cut),
+           (n1, e0 + cut), (n1 - cut, e0), (n0 + cut, e0), (n0, e0 + cut)]
+    return np.array(lap)
+
+
+def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
+                     max_turn_rad: float = math.radians(120), min_leg_m: float = 40.0) -> np.ndarray:
+    """Random points in the area (slightly beyond its edges) with bounded turns, until the path is long enough."""
+    grow = 0.1 * (area.north_max - area.north_min)
+    lo = np.array([area.north_min - grow, area.east_min - grow])
+    hi = np.array([area.north_max + grow, area.east_max + grow])
+    points = [rng.uniform(lo, hi)]
+    total = 0.0
+    heading: float | None = None
+    while total < length_m:
+        candidate = rng.uniform(lo, hi)
+        leg = candidate - points[-1]
+        leg_len = float(np.linalg.norm(leg))
+        new_heading = math.atan2(leg[1], leg[0])
+        if leg_len < min_leg_m or (heading is not None and abs(wrap_angle(new_heading - heading)) > max_turn_rad):
+            continue
+        points.append(candidate)
+        total += leg_len
+        heading = new_heading
+    return np.array(points)
+
+
+def _repeat_to_length(lap: np.ndarray, length_m: float) -> np.ndarray:
+    """Fly a pattern forward then backward until the path is at least length_m long."""
+    lap_len = float(np.linalg.norm(np.diff(lap, axis=0), axis=1).sum())
+    points = [lap]
+    total = lap_len
+    forward = False
+    while total < length_m:
+        points.append((lap if forward else lap[::-1])[1:])
+        forward = not forward
+        total += lap_len
+    return np.vstack(points)
+
+
+def route_for_area(area: DroneArea, kind: str, rng: np.random.Generator, duration_s: float,
+                   speed: float, altitude_m: float, hfov_deg: float = 70.0) -> Route:
+    """One route of the given kind over an area, long enough to fly for duration_s."""
+    length = speed * duration_s
+    footprint_width = 2 * altitude_m * math.tan(math.radians(hfov_deg) / 2)
+    if kind == "lawnmower":
+        lap = lawnmower_waypoints(area, spacing_m=0.6 * footprint_width, along_north=bool(rng.random() < 0.5))
+        waypoints = _repeat_to_length(lap, length)
+    elif kind == "loop":
+        waypoints = _repeat_to_length(loop_waypoints(area, inset_m=0.1 * footprint_width), length)
+    elif kind == "random":
+        waypoints = random_waypoints(area, rng, length)
+    else:
+        raise ValueError(f"unknown route kind {kind!r}, expected one of {ROUTE_KINDS}")
+    return route_through(kind, waypoints, speed, altitude_m)
+
+
+def assign_routes(layout: AreaLayout, seed: int, duration_s: float,
+                  altitude_range_m: tuple[float, float] = (60.0, 120.0),
+                  speed_range: tuple[float, float] = (5.0, 12.0)) -> list[Route]:
+    """One seeded route per area, kinds in turn, with its own altitude and speed; edges overlap neighbours."""
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s must be > 0, got {duration_s}")
+    rng = np.random.default_rng(seed)
+    routes = []
+    for area in layout.areas:
+        kind = ROUTE_KINDS[area.index % len(ROUTE_KINDS)]
+        altitude = float(rng.uniform(*altitude_range_m))
+        speed = float(rng.uniform(*speed_range))
+        routes.append(route_for_area(area, kind, rng, duration_s, speed, altitude))
+    return routes
