@@ -134,3 +134,11 @@ def test_real_survey_landmarks_spread_over_the_flight(village_dir: Path) -> None
     assert np.count_nonzero(tenths) >= 8
     assert duplicates.dropped == len(candidates) - len(kept) > 0
     assert len({(c.frame_index, c.bin) for c in kept}) == len(kept)
+
+
+def test_numpy_timestamps_and_strided_frames_are_accepted() -> None:
+    detector = LandmarkDetector()
+    wide = _field(np.random.default_rng(2), 90, 240)
+    detector.update(wide[:, ::2], np.float32(1.5))  # type: ignore[arg-type]
+    detector.update(np.ascontiguousarray(wide[:, 1::2]), np.int64(2))  # type: ignore[arg-type]
+    assert detector.frames_accepted == 2 and not detector.rejected

@@ -6,6 +6,7 @@ sub-bins scaled to [0, 1], sub-bin by sub-bin in row-major order: 3x3 sub-bins g
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import cv2
@@ -89,13 +90,13 @@ def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     band_sums = np.empty((n_rows, width, 3), dtype=np.int32)
     for i in range(n_rows):
         cv2.reduce(frame[ys[i] : ys[i + 1]], 0, cv2.REDUCE_SUM, dst=band_sums[i : i + 1], dtype=cv2.CV_32S)
-    sums = np.add.reduceat(band_sums, xs[:-1], axis=1)
+    sums = np.add.reduceat(band_sums, xs[:-1], axis=1, dtype=np.int64)  # int32 could overflow on huge frames
     areas = np.diff(ys)[:, None, None] * np.diff(xs)[None, :, None] * 255.0
     means = sums / areas
     blocks = means.reshape(grid.rows, grid.sub_rows, grid.cols, grid.sub_cols, 3).transpose(0, 2, 1, 3, 4)
     return blocks.reshape(grid.n_bins, grid.vector_length)
 
 
-def is_finite_time(t: float) -> bool:
+def is_finite_time(t: object) -> bool:
     """True for a usable timestamp (a real, finite number)."""
-    return isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+    return isinstance(t, numbers.Real) and not isinstance(t, bool) and math.isfinite(t)
