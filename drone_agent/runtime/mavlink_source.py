@@ -50,8 +50,9 @@ class LinkStats:
     """Counters of one source across reconnects (written by the reader thread; `batches` by the loop)."""
 
     messages: int = 0
-    bad_data: int = 0
-    crc_errors: int = 0
+    bad_data: int = 0  # BAD_DATA records: bad prefixes, CRC failures, undecodable payloads
+    bad_bytes: int = 0
+    receive_errors: int = 0  # pymavlink's total_receive_errors (CRC failures among them), all links
     decode_errors: int = 0
     dropped: int = 0
     batches: int = 0
@@ -76,17 +77,18 @@ def open_connection(url: str) -> Any:
         if not Path(url).is_file():
             raise FileNotFoundError(f"MAVLink log not found: {url}")
         return mavutil.mavlogfile(url, robust_parsing=True)
-    return mavutil.mavlink_connection(url, robust_parsing=True)
+    # retries=0: one TCP attempt, so that reconnecting follows our backoff, not pymavlink's sleeps.
+    return mavutil.mavlink_connection(url, robust_parsing=True, retries=0)
 
 
-def _crc_errors(conn: Any) -> int:
+def _receive_errors(conn: Any) -> int:
     return int(getattr(conn.mav, "total_receive_errors", 0))
 
 
 def read_message(conn: Any, stats: LinkStats) -> Any | None:
     """The next good message from `conn`, or None when no bytes are waiting (or a log ended).
 
-    BAD_DATA records and decoder exceptions are counted and skipped; CRC errors are pymavlink's count.
+    BAD_DATA records and decoder exceptions are counted and skipped.
     """
     failures = 0
     while True:
@@ -102,6 +104,7 @@ def read_message(conn: Any, stats: LinkStats) -> Any | None:
             return None
         if msg.get_type() == "BAD_DATA":
             stats.bad_data += 1
+            stats.bad_bytes += len(getattr(msg, "data", b""))
             continue
         stats.messages += 1
         return msg
@@ -115,14 +118,32 @@ def iter_messages(url: str, stats: LinkStats | None = None) -> Iterator[Any]:
     counters = stats if stats is not None else LinkStats()
     conn = open_connection(url)
     counters.connects += 1
-    base_crc = counters.crc_errors
+    base_errors = counters.receive_errors
     try:
         while (msg := read_message(conn, counters)) is not None:
-            counters.crc_errors = base_crc + _crc_errors(conn)
+            counters.receive_errors = base_errors + _receive_errors(conn)
             yield msg
-        counters.crc_errors = base_crc + _crc_errors(conn)
+        counters.receive_errors = base_errors + _receive_errors(conn)
     finally:
         conn.close()
+
+
+def replay_wait(
+    recorded: float, anchor: tuple[float, float] | None, now: float, speed: float, max_gap_s: float
+) -> tuple[float, tuple[float, float]]:
+    """Seconds to wait before a message recorded at `recorded` is due, and the anchor to keep.
+
+    The anchor pairs a recorded time with the monotonic time it was replayed. A stamp that goes back,
+    or would make the replay wait longer than `max_gap_s` (a pause in the log, a corrupt stamp),
+    becomes the new anchor with no wait, rather than stalling the replay.
+    """
+    if anchor is None:
+        return 0.0, (recorded, now)
+    gap = recorded - anchor[0]
+    wait = anchor[1] + gap / speed - now
+    if gap < 0 or wait > max_gap_s:
+        return 0.0, (recorded, now)
+    return max(0.0, wait), anchor
 
 
 class _Stop(Exception):
@@ -163,6 +184,7 @@ class MavlinkSource:
         self.is_log = is_log_file(url)
         self.stats = LinkStats()
         self.state = LinkState.CONNECTING
+        self.error: str | None = None
         self._loop = loop
         self._on_batch = on_batch
         self._on_state = on_state
@@ -204,6 +226,10 @@ class MavlinkSource:
             while not self._stop.is_set():
                 try:
                     conn = open_connection(self.url)
+                except (ValueError, ImportError) as error:  # a malformed string, or no pyserial: final
+                    self.error = f"cannot use MAVLink connection {self.url!r}: {error}"
+                    log.error("%s", self.error)
+                    break
                 except OSError as error:  # includes serial.SerialException and a missing log file
                     self.stats.connect_failures += 1
                     if self.is_log:
@@ -238,13 +264,13 @@ class MavlinkSource:
 
     def _pump(self, conn: Any) -> bool:
         """Read until stopped, a log ends, or the link stays silent too long; True if anything arrived."""
-        base_crc = self.stats.crc_errors
+        base_errors = self.stats.receive_errors
         received = False
         last_message = time.monotonic()
         anchor: tuple[float, float] | None = None  # (recorded time, monotonic time) for paced replay
         while not self._stop.is_set():
             msg = read_message(conn, self.stats)
-            self.stats.crc_errors = base_crc + _crc_errors(conn)
+            self.stats.receive_errors = base_errors + _receive_errors(conn)
             now = time.monotonic()
             if msg is None:
                 if self.is_log:
@@ -266,20 +292,14 @@ class MavlinkSource:
         return received
 
     def _pace(self, msg: Any, anchor: tuple[float, float] | None, speed: float) -> tuple[float, float]:
-        """Sleep until `msg` is due at `speed`; a time stamp that goes back, or jumps further ahead than
-        `max_replay_gap_s` (a pause in the log or a corrupt stamp), re-anchors instead of stalling."""
+        """Sleep until `msg` is due at `speed`; returns the (possibly new) anchor."""
         recorded = float(getattr(msg, "_timestamp", 0.0) or 0.0)
-        now = time.monotonic()
-        if anchor is None:
-            return recorded, now
-        gap = recorded - anchor[0]
-        wait = anchor[1] + gap / speed - now
-        if gap < 0 or wait > self._max_replay_gap_s:
+        wait, new_anchor = replay_wait(recorded, anchor, time.monotonic(), speed, self._max_replay_gap_s)
+        if anchor is not None and new_anchor is not anchor:
             self.stats.timestamp_jumps += 1
-            return recorded, now
         if wait > 0:
             self._wait(wait)
-        return anchor
+        return new_anchor
 
     def _enqueue(self, msg: Any) -> None:
         with self._lock:
