@@ -2,7 +2,7 @@
 
 Prints the median milliseconds per frame, on one core, of the detection step (RDE + drop tracking),
 the descriptor, OpenCV ORB with 500 features and one frame copy, all measured in the same run, and
-the ratios the project targets. Needs no data: frames are seeded synthetic 640x480 flights over a
+the ratios the project targets (exit status 1 if one is missed). Needs no data: frames are seeded synthetic 640x480 flights over a
 textured ground; the real survey in ../shared/data is measured too when it is present.
 Usage: python tools/bench_perception.py [--frames N] [--passes N] [--data DIR | --no-real]
 """
@@ -75,7 +75,7 @@ def measure(frames: list[np.ndarray], passes: int) -> tuple[dict[str, float], in
     """Median ms per frame of every step, measured on the same frames in one run, and landmarks found."""
     height, width = frames[0].shape[:2]
     centre_bin = LandmarkDetector().grid.bin_rect(1, 1, height, width)
-    orb = cv2.ORB_create(500)
+    orb = cv2.ORB_create(500)  # type: ignore[attr-defined]  # present at run time, absent from the stubs
     found = 0
 
     def detection() -> Callable[[np.ndarray, float], object]:
@@ -121,8 +121,8 @@ def print_report(title: str, figures: dict[str, float], landmarks: int) -> bool:
         (f">= {ORB_RATIO_TARGET:g}x cheaper than ORB", orb / detection >= ORB_RATIO_TARGET, f"{orb / detection:.1f}x"),
         (f"within {COPY_RATIO_TARGET:g}x of a copy", detection / copy <= COPY_RATIO_TARGET, f"{detection / copy:.1f}x"),
     ]
-    for name, ok, value in checks:
-        print(f"  target {name:<28} {'met' if ok else 'MISSED':<7} ({value})")
+    for target, ok, achieved in checks:
+        print(f"  target {target:<28} {'met' if ok else 'MISSED':<7} ({achieved})")
     return all(ok for _, ok, _ in checks)
 
 
@@ -154,4 +154,5 @@ if __name__ == "__main__":
     args = parser.parse_args()
     if args.frames < 1 or args.passes < 1:
         parser.error("--frames and --passes must be at least 1")
-    main(args.frames, args.passes, None if args.no_real else args.data, args.seed)
+    met = main(args.frames, args.passes, None if args.no_real else args.data, args.seed)
+    raise SystemExit(0 if met else 1)

@@ -62,7 +62,8 @@ def project(pixels: np.ndarray, pose: np.ndarray, plane: tuple[np.ndarray, np.nd
     position, rot = pose[1:4], rotation(pose[4:8])
     rays = np.column_stack([(pixels[:, 0] - CX) / FX, (pixels[:, 1] - CY) / FY, np.ones(len(pixels))]) @ rot.T
     scale = ((origin - position) @ normal) / (rays @ normal)
-    return (position + scale[:, None] * rays)[:, :2]
+    ground: np.ndarray = (position + scale[:, None] * rays)[:, :2]
+    return ground
 
 
 def rect_corners(x: float, y: float, w: float, h: float) -> np.ndarray:
@@ -86,21 +87,25 @@ def strips(trajectory: np.ndarray, smooth: int = 5) -> np.ndarray:
 def detect(data: Path) -> list[Landmark]:
     """Every landmark the detector finds over the survey, with its ground-truth geometry."""
     trajectory = np.loadtxt(data / "trajectory.txt")
-    by_time = {f"{t:.6f}": i for i, t in enumerate(trajectory[:, 0])}
+    row_of_name = {f"{t:.6f}": i for i, t in enumerate(trajectory[:, 0])}
     strip_of, plane = strips(trajectory), ground_plane(data / "config.cfg")
-    detector, found = LandmarkDetector(), []
-    for path in sorted((data / "frames").glob("*.jpg")):
+    detector, found, row_of_time = LandmarkDetector(), [], {}
+    for path in sorted((data / "frames").glob("*.jpg"), key=lambda p: float(p.stem)):
         frame = cv2.imread(str(path))
-        if frame is None or path.stem not in by_time:
+        if frame is None or path.stem not in row_of_name:
+            print(f"skipped {path.name}: unreadable or not in the trajectory")
             continue
-        found += detector.update(frame, by_time[path.stem])  # t is the pose row: exact lookup later
+        row = row_of_name[path.stem]
+        row_of_time[float(trajectory[row, 0])] = row
+        found += detector.update(frame, float(trajectory[row, 0]))
     found += detector.finish()
     landmarks = []
     for c in found:
-        pose = trajectory[int(c.t)]
+        row = row_of_time[c.t]
+        pose = trajectory[row]
         height, width = c.frame.shape[:2]
         landmarks.append(Landmark(
-            c, int(strip_of[int(c.t)]),
+            c, int(strip_of[row]),
             project(rect_corners(0, 0, width, height), pose, plane),
             project(rect_corners(*c.rect), pose, plane),
             project(np.array([c.centre]), pose, plane)[0],
@@ -163,4 +168,7 @@ def main(data: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_DATA)
+    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_DATA
+    if not (folder / "trajectory.txt").is_file() or not (folder / "frames").is_dir():
+        sys.exit(f"no survey at {folder}: expected frames/ and trajectory.txt (see ../shared/data/README.md)")
+    main(folder)

@@ -14,12 +14,14 @@ def normalised(hists: np.ndarray) -> np.ndarray:
     rows = np.atleast_2d(np.asarray(hists, dtype=np.float32))
     centred = rows - rows.mean(axis=1, keepdims=True)
     norms = np.linalg.norm(centred, axis=1, keepdims=True)
-    return np.divide(centred, norms, out=np.zeros_like(centred), where=norms > 0)
+    unit: np.ndarray = np.divide(centred, norms, out=np.zeros_like(centred), where=norms > 0)
+    return unit
 
 
 def correlation_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Eq. 1 between every row of `a` and every row of `b`: shape (len(a), len(b)), values in [-1, 1]."""
-    return normalised(a) @ normalised(b).T
+    product: np.ndarray = normalised(a) @ normalised(b).T
+    return product
 
 
 HISTOGRAM_BINS = 8
@@ -41,8 +43,9 @@ def colour_histogram(image: np.ndarray, scheme: str = DEFAULT_SCHEME) -> np.ndar
     if image.dtype != np.uint8:
         raise ValueError(f"expected uint8 pixels, got {image.dtype}")
     pixels = cv2.cvtColor(image, cv2.COLOR_BGR2HSV) if scheme == "hsv888" else image
-    counts = cv2.calcHist([pixels], [0, 1, 2], None, [HISTOGRAM_BINS] * 3, _RANGES[scheme]).ravel()
-    return np.rint(counts * (255.0 / counts.max())).astype(np.uint8)
+    counts = np.asarray(cv2.calcHist([pixels], [0, 1, 2], None, [HISTOGRAM_BINS] * 3, _RANGES[scheme])).ravel()
+    quantised: np.ndarray = np.rint(counts * (255.0 / counts.max())).astype(np.uint8)
+    return quantised
 
 
 def landmark_histogram(frame: np.ndarray, rect: tuple[int, int, int, int], scheme: str = DEFAULT_SCHEME) -> np.ndarray:

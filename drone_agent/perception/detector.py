@@ -13,7 +13,10 @@ from drone_agent.perception.rde import RecursiveDensity
 
 @dataclass(frozen=True)
 class LandmarkCandidate:
-    """A landmark frame (not copied), its capture time, the bin that dropped and how low it went."""
+    """A landmark frame, its capture time, the bin that dropped (rect is x, y, w, h) and how low it went.
+
+    The frame is referenced, not copied: a source must hand over a fresh array for every frame.
+    """
 
     frame: np.ndarray
     t: float
@@ -50,6 +53,7 @@ class LandmarkDetector:
 
     @property
     def frames_accepted(self) -> int:
+        """Frames folded into the density so far (rejected ones excluded)."""
         return self._density.k
 
     def update(self, frame: np.ndarray, t: float) -> list[LandmarkCandidate]:
@@ -72,6 +76,7 @@ class LandmarkDetector:
         return self._candidates(self._drops.finish())
 
     def _candidates(self, minima: list[DropMinimum]) -> list[LandmarkCandidate]:
+        """Drop minima as candidates with their bin's (row, col) and pixel rectangle."""
         found = []
         for m in minima:
             row, col = divmod(m.bin_index, self.grid.cols)

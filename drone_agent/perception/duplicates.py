@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.perception.descriptor import normalised
+from drone_agent.perception.descriptor import HISTOGRAM_BINS, normalised
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class FilterDecision:
 class DuplicateFilter:
     """Keeps a descriptor unless its correlation with a kept one exceeds `threshold` (paper: 0.7)."""
 
-    def __init__(self, length: int = 512, threshold: float = 0.7, capacity: int = 64) -> None:
+    def __init__(self, length: int = HISTOGRAM_BINS**3, threshold: float = 0.7, capacity: int = 64) -> None:
         if length < 2 or capacity < 1:
             raise ValueError(f"length must be >= 2 and capacity >= 1, got {length}, {capacity}")
         if not -1.0 <= threshold <= 1.0:

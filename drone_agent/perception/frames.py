@@ -38,6 +38,7 @@ class Grid:
 
     @property
     def n_bins(self) -> int:
+        """Bins per frame."""
         return self.rows * self.cols
 
     @property
