@@ -61,6 +61,7 @@ class PairStats:
     inliers: int
     rms_m: float
     b_from_a: RigidTransform | None
+    false_alarms: float
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ def align_pair(first: OriginSet, second: OriginSet, params: MappingParams) -> Pa
     result: AlignmentResult = robust_align(first.positions[candidates.index_a],
                                            second.positions[candidates.index_b], params, rng)
     stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
-                      result.inliers, result.rms_m, result.transform)
+                      result.inliers, result.rms_m, result.transform, result.false_alarms)
     match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
     return PairOutcome(stats, match, (first.fingerprint, second.fingerprint))
 

@@ -9,7 +9,11 @@ from drone_agent.mapping.alignment import Model
 
 @dataclass(frozen=True)
 class MappingParams:
-    """Matching, robust estimation and fusion settings (defaults: paper's 0.6 threshold, 4-DoF model)."""
+    """Matching, robust estimation and fusion settings (defaults: paper's 0.6 threshold, 4-DoF model).
+
+    max_false_alarms bounds how many transforms as well supported as the one found chance alone would
+    yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
+    """
 
     model: Model = Model.YAW4
     min_correlation: float = 0.6
@@ -21,6 +25,7 @@ class MappingParams:
     refinements: int = 3
     min_spread_m: float = 1.0
     fusion_radius_m: float = 3.0
+    max_false_alarms: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", Model(self.model))
@@ -35,3 +40,5 @@ class MappingParams:
             value = float(getattr(self, name))
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
+        if not self.max_false_alarms > 0:
+            raise ValueError(f"max_false_alarms must be > 0 (math.inf disables), got {self.max_false_alarms}")

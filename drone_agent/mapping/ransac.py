@@ -14,12 +14,16 @@ from drone_agent.mapping.transform import RigidTransform
 TOO_FEW_CANDIDATES = "too_few_candidates"
 DEGENERATE = "degenerate"
 TOO_FEW_INLIERS = "too_few_inliers"
+NOT_SIGNIFICANT = "not_significant"
 ACCEPTED = "accepted"
 
 
 @dataclass(frozen=True)
 class AlignmentResult:
-    """Outcome of one robust estimate; `transform` is set only when accepted (B = R·A + T)."""
+    """Outcome of one robust estimate; `transform` is set only when accepted (B = R·A + T).
+
+    `false_alarms`: how many equally supported fits chance alone would give (NaN before any fit).
+    """
 
     accepted: bool
     reason: str
@@ -28,10 +32,38 @@ class AlignmentResult:
     rms_m: float
     transform: RigidTransform | None
     inlier_mask: np.ndarray
+    false_alarms: float = math.nan
 
 
-def _rejected(reason: str, candidates: int, inliers: int = 0, rms: float = math.nan) -> AlignmentResult:
-    return AlignmentResult(False, reason, candidates, inliers, rms, None, np.zeros(candidates, dtype=bool))
+def _rejected(reason: str, candidates: int, inliers: int = 0, rms: float = math.nan,
+              alarms: float = math.nan, mask: np.ndarray | None = None) -> AlignmentResult:
+    """A refusal; the best fit's inlier mask is kept when there was one, for diagnosis."""
+    kept = np.zeros(candidates, dtype=bool) if mask is None else mask
+    return AlignmentResult(False, reason, candidates, inliers, rms, None, kept, alarms)
+
+
+def false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> float:
+    """Expected number of minimal samples whose fit chance alone would give `inliers` supporters.
+
+    Number of samples C(n, m) times the binomial tail P[Bin(n - m, chance) >= inliers - m], where
+    `chance` is the probability that an unrelated match falls within the inlier threshold.
+    """
+    trials, needed = candidates - sample, inliers - sample
+    if needed <= 0 or chance >= 1.0:
+        return float(math.comb(candidates, sample))
+    log_p, log_q = math.log(chance), math.log1p(-chance)
+    terms = [math.lgamma(trials + 1) - math.lgamma(i + 1) - math.lgamma(trials - i + 1) + i * log_p
+             + (trials - i) * log_q for i in range(needed, min(trials, needed + 400) + 1)]
+    peak = max(terms)
+    log_tail = peak + math.log(sum(math.exp(t - peak) for t in terms))
+    return math.comb(candidates, sample) * math.exp(log_tail)
+
+
+def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
+    """Inlier disc area over the horizontal box the matched points of b spread over."""
+    extent = np.ptp(points_b[:, :2], axis=0)
+    disc = math.pi * threshold ** 2
+    return min(1.0, disc / max(float(extent[0] * extent[1]), disc))
 
 
 def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) -> np.ndarray:
@@ -81,10 +113,13 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     inliers = distances < threshold
     support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
     rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else math.nan
+    alarms = false_alarms(n, support, model.minimal_sample, _chance_of_inlier(b, threshold))
     if support < params.min_inliers:
-        return _rejected(TOO_FEW_INLIERS, n, support, rms)
+        return _rejected(TOO_FEW_INLIERS, n, support, rms, alarms, inliers)
     if (spread_batch(model, a[inliers][None])[0] < params.min_spread_m
             or spread_batch(model, b[inliers][None])[0] < params.min_spread_m):
-        return _rejected(DEGENERATE, n, support, rms)
+        return _rejected(DEGENERATE, n, support, rms, alarms, inliers)
+    if alarms > params.max_false_alarms:
+        return _rejected(NOT_SIGNIFICANT, n, support, rms, alarms, inliers)
     transform = RigidTransform(rotation[0], translation[0])
-    return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers)
+    return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers, alarms)
