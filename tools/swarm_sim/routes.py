@@ -6,6 +6,7 @@ multirotor needs to produce that acceleration (thrust along body -z, heading alo
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -15,7 +16,9 @@ from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned, wrap_angle
 from tools.swarm_sim.layout import AreaLayout, DroneArea
 
 ROUTE_KINDS = ("lawnmower", "loop", "random")
-_ERF = np.vectorize(math.erf, otypes=[float])
+_WINDOW = 9.0  # beyond 9 sigma, Phi is 1 or 0 to double precision
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_INV_SQRT_2 = 1.0 / math.sqrt(2.0)
 _RATE_STEP_S = 1e-3
 _MIN_COURSE_SPEED = 1e-3
 
@@ -37,12 +40,18 @@ class TruePose:
 
 def attitude_for_acceleration(acceleration: np.ndarray, yaw: float) -> tuple[float, float]:
     """(roll, pitch) that point the thrust (body -z) along the specific force a - g, at the given heading."""
-    force = np.asarray(acceleration, dtype=np.float64) - GRAVITY_NED
+    acc = np.asarray(acceleration, dtype=np.float64).reshape(3)
+    return _tilt(float(acc[0]), float(acc[1]), float(acc[2]), yaw)
+
+
+def _tilt(a_n: float, a_e: float, a_d: float, yaw: float) -> tuple[float, float]:
+    """attitude_for_acceleration on plain floats (the hot path: several calls per telemetry message)."""
+    f_n, f_e, f_d = a_n, a_e, a_d - float(GRAVITY_NED[2])
+    norm = math.sqrt(f_n * f_n + f_e * f_e + f_d * f_d)
     c, s = math.cos(yaw), math.sin(yaw)
-    down = -force / np.linalg.norm(force)
-    n_x = c * down[0] + s * down[1]
-    n_y = -s * down[0] + c * down[1]
-    return math.asin(max(-1.0, min(1.0, -n_y))), math.atan2(n_x, down[2])
+    n_x = -(c * f_n + s * f_e) / norm
+    n_y = -(-s * f_n + c * f_e) / norm
+    return math.asin(max(-1.0, min(1.0, -n_y))), math.atan2(n_x, -f_d / norm)
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,56 +65,81 @@ class Route:
     event_times: np.ndarray
     delta_v: np.ndarray
 
+    def __post_init__(self) -> None:
+        # Prefix sums: an event more than _WINDOW sigmas in the past contributes exactly dv_k * (t - t_k).
+        times = [float(x) for x in self.event_times]
+        dv = [(float(n), float(e)) for n, e in self.delta_v]
+        cum_dv, cum_dvt = [(0.0, 0.0)], [(0.0, 0.0)]
+        for (dn, de), tk in zip(dv, times):
+            cum_dv.append((cum_dv[-1][0] + dn, cum_dv[-1][1] + de))
+            cum_dvt.append((cum_dvt[-1][0] + dn * tk, cum_dvt[-1][1] + de * tk))
+        object.__setattr__(self, "_times", times)
+        object.__setattr__(self, "_dv", dv)
+        object.__setattr__(self, "_cum_dv", cum_dv)
+        object.__setattr__(self, "_cum_dvt", cum_dvt)
+
     @property
     def end_time(self) -> float:
         """When the drone has (practically) stopped over its last waypoint."""
         return float(self.event_times[-1] + 4 * self.sigma_s)
 
-    def _kinematics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Horizontal position, velocity, acceleration (T, 2) at times t (T,)."""
-        z = (np.asarray(t, dtype=np.float64)[:, None] - self.event_times[None, :]) / self.sigma_s
-        pdf = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
-        cdf = 0.5 * (1.0 + _ERF(z / math.sqrt(2.0)))
-        pos = self.start_ne + (self.sigma_s * (z * cdf + pdf)) @ self.delta_v
-        vel = cdf @ self.delta_v
-        acc = (pdf / self.sigma_s) @ self.delta_v
-        return pos, vel, acc
+    def _kinematics(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """Horizontal position, velocity, acceleration (north, east each) at t; only events near t cost an erf."""
+        sigma = self.sigma_s
+        lo = bisect.bisect_left(self._times, t - _WINDOW * sigma)
+        hi = bisect.bisect_right(self._times, t + _WINDOW * sigma)
+        v_n, v_e = self._cum_dv[lo]
+        p_n = float(self.start_ne[0]) + v_n * t - self._cum_dvt[lo][0]
+        p_e = float(self.start_ne[1]) + v_e * t - self._cum_dvt[lo][1]
+        a_n = a_e = 0.0
+        for k in range(lo, hi):
+            z = (t - self._times[k]) / sigma
+            pdf = math.exp(-0.5 * z * z) * _INV_SQRT_2PI
+            cdf = 0.5 * (1.0 + math.erf(z * _INV_SQRT_2))
+            d_n, d_e = self._dv[k]
+            psi = sigma * (z * cdf + pdf)
+            p_n, p_e = p_n + d_n * psi, p_e + d_e * psi
+            v_n, v_e = v_n + d_n * cdf, v_e + d_e * cdf
+            a_n, a_e = a_n + d_n * pdf / sigma, a_e + d_e * pdf / sigma
+        return p_n, p_e, v_n, v_e, a_n, a_e
 
     def track(self, times: np.ndarray) -> np.ndarray:
         """True world NED positions (T, 3) at many times, for plots and coverage."""
-        pos, _, _ = self._kinematics(np.asarray(times, dtype=np.float64).reshape(-1))
-        return np.column_stack([pos, np.full(len(pos), -self.altitude_m)])
+        rows = [self._kinematics(float(t))[:2] for t in np.asarray(times, dtype=np.float64).reshape(-1)]
+        return np.column_stack([np.array(rows).reshape(-1, 2), np.full(len(rows), -self.altitude_m)])
 
-    def _course(self, t: float, velocity: np.ndarray) -> float:
+    def _course(self, t: float, v_n: float, v_e: float) -> float:
         """Heading along the velocity; at (near) rest, the heading of the first or last leg."""
-        if float(np.hypot(*velocity)) > _MIN_COURSE_SPEED:
-            return math.atan2(float(velocity[1]), float(velocity[0]))
-        leg = self.delta_v[0] if t < self.event_times[0] else -self.delta_v[-1]
-        return math.atan2(float(leg[1]), float(leg[0]))
+        if math.hypot(v_n, v_e) > _MIN_COURSE_SPEED:
+            return math.atan2(v_e, v_n)
+        leg = self._dv[0] if t < self._times[0] else (-self._dv[-1][0], -self._dv[-1][1])
+        return math.atan2(leg[1], leg[0])
 
-    def _euler(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:
-        pos, vel, acc = (row[0] for row in self._kinematics(np.array([t])))
-        yaw = self._course(t, vel)
-        acc3 = np.array([acc[0], acc[1], 0.0])
-        roll, pitch = attitude_for_acceleration(acc3, yaw)
-        return (np.array([pos[0], pos[1], -self.altitude_m]), np.array([vel[0], vel[1], 0.0]), acc3,
-                roll, pitch, yaw)
+    def _attitude(self, t: float) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) at t."""
+        _, _, v_n, v_e, a_n, a_e = self._kinematics(t)
+        yaw = self._course(t, v_n, v_e)
+        return (*_tilt(a_n, a_e, 0.0, yaw), yaw)
 
     def pose_at(self, t: float) -> TruePose:
         """The true pose at time t (seconds from the route's clock origin)."""
         if not math.isfinite(t):
             raise ValueError(f"time must be finite, got {t}")
-        position, velocity, acceleration, roll, pitch, yaw = self._euler(t)
-        *_, r0, p0, y0 = self._euler(t - _RATE_STEP_S)
-        *_, r1, p1, y1 = self._euler(t + _RATE_STEP_S)
+        p_n, p_e, v_n, v_e, a_n, a_e = self._kinematics(t)
+        yaw = self._course(t, v_n, v_e)
+        roll, pitch = _tilt(a_n, a_e, 0.0, yaw)
+        r0, p0, y0 = self._attitude(t - _RATE_STEP_S)
+        r1, p1, y1 = self._attitude(t + _RATE_STEP_S)
         d_roll = (r1 - r0) / (2 * _RATE_STEP_S)
         d_pitch = (p1 - p0) / (2 * _RATE_STEP_S)
         d_yaw = wrap_angle(y1 - y0) / (2 * _RATE_STEP_S)
         sr, cr = math.sin(roll), math.cos(roll)
         sp, cp = math.sin(pitch), math.cos(pitch)
         rates = np.array([d_roll - d_yaw * sp, d_pitch * cr + d_yaw * sr * cp, -d_pitch * sr + d_yaw * cr * cp])
+        acceleration = np.array([a_n, a_e, 0.0])
         force_body = body_to_ned(roll, pitch, yaw).T @ (acceleration - GRAVITY_NED)
-        return TruePose(t, position, velocity, acceleration, roll, pitch, yaw, rates, force_body)
+        return TruePose(t, np.array([p_n, p_e, -self.altitude_m]), np.array([v_n, v_e, 0.0]), acceleration,
+                        roll, pitch, yaw, rates, force_body)
 
 
 def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: float,

@@ -1,0 +1,171 @@
+"""The fake autopilot: pure telemetry values in the start frame, and the real MAVLink 2 UDP stream."""
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections import Counter, defaultdict
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tools.swarm_sim.autopilot import (AutopilotNoise, DriftWalk, FakeAutopilot, StreamRates, TelemetryModel,
+                                       start_frame_for)
+from tools.swarm_sim.frames import StartFrame, wrap_angle
+from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.routes import assign_routes, route_through
+
+from pymavlink import mavutil  # noqa: E402  (after tools.swarm_sim.autopilot set MAVLINK20)
+
+SILENT = AutopilotNoise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _route():
+    return assign_routes(area_layout(2), seed=3, duration_s=120.0)[0]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_noise_free_telemetry_is_the_true_route_seen_from_the_start_frame() -> None:
+    route = _route()
+    start = StartFrame(400.0, 300.0, math.radians(130.0))
+    model = TelemetryModel.create(route, start, SILENT, np.random.default_rng(0), horizon_s=200.0)
+    rng = np.random.default_rng(1)
+    for t in (0.0, 17.3, 55.0, 101.25):
+        pose = route.pose_at(t)
+        local = model.local_position_ned(pose, rng)
+        world = start.to_world(np.array([local["x"], local["y"], local["z"]]))
+        assert np.allclose(world, pose.position, atol=1e-9)
+        speed_local = math.hypot(local["vx"], local["vy"])
+        assert speed_local == pytest.approx(math.hypot(*pose.velocity[:2]), abs=1e-9)
+        attitude = model.attitude(pose, rng)
+        assert attitude["yaw"] == pytest.approx(wrap_angle(pose.yaw - start.yaw_rad), abs=1e-9)
+        assert (attitude["roll"], attitude["pitch"]) == pytest.approx((pose.roll, pose.pitch), abs=1e-12)
+        assert attitude["time_boot_ms"] == int(t * 1000)
+        imu = model.highres_imu(pose, rng)
+        assert [imu["xacc"], imu["yacc"], imu["zacc"]] == pytest.approx(list(pose.specific_force_body), abs=1e-12)
+        assert imu["pressure_alt"] == pytest.approx(route.altitude_m)
+        assert imu["xmag"] == imu["ymag"] == imu["zmag"] == 0.0, "a magnetometer would leak true north"
+
+
+def test_start_frame_is_under_the_drone_at_boot_with_a_random_yaw() -> None:
+    route = _route()
+    start = start_frame_for(route, np.random.default_rng(5))
+    model = TelemetryModel.create(route, start, SILENT, np.random.default_rng(0), horizon_s=10.0)
+    local = model.local_position_ned(route.pose_at(0.0), np.random.default_rng(0))
+    assert (local["x"], local["y"]) == pytest.approx((0.0, 0.0), abs=1e-9)
+    assert local["z"] == pytest.approx(-route.altitude_m)
+    yaws = [start_frame_for(route, np.random.default_rng(seed)).yaw_rad for seed in range(50)]
+    assert max(yaws) - min(yaws) > math.pi
+
+
+def test_imu_carries_a_fixed_bias_plus_white_noise() -> None:
+    noise = AutopilotNoise(accel_noise=0.05, accel_bias=0.1)
+    route = route_through("hover", np.array([[0.0, 0.0], [1.0, 0.0]]), 1.0, 80.0)
+    model = TelemetryModel.create(route, StartFrame(0.0, 0.0, 0.0), noise, np.random.default_rng(8), 10.0)
+    rng = np.random.default_rng(9)
+    pose = route.pose_at(0.0)
+    samples = np.array([[m["xacc"], m["yacc"], m["zacc"]] for m in
+                        (model.highres_imu(pose, rng) for _ in range(2000))])
+    truth = pose.specific_force_body
+    assert np.allclose(samples.mean(axis=0) - truth, model.accel_bias, atol=0.01)
+    assert np.linalg.norm(model.accel_bias) > 0.01
+    assert samples.std(axis=0) == pytest.approx([0.05] * 3, rel=0.15)
+
+
+def test_drift_is_a_seeded_random_walk_growing_like_sqrt_time() -> None:
+    noise = AutopilotNoise(drift_per_sqrt_s=0.05)
+    walk = DriftWalk.create(np.random.default_rng(2), noise, horizon_s=100.0)
+    same = DriftWalk.create(np.random.default_rng(2), noise, horizon_s=100.0)
+    assert np.array_equal(walk.offsets, same.offsets)
+    assert np.allclose(walk.at(0.0), 0.0) and np.allclose(walk.at(-5.0), 0.0)
+    assert np.allclose(walk.at(100.0), walk.at(1000.0))
+    assert np.allclose(walk.at(2.5), 0.5 * (walk.offsets[2] + walk.offsets[3]))
+    ends = np.array([DriftWalk.create(np.random.default_rng(s), noise, 100.0).at(100.0)[0] for s in range(400)])
+    assert ends.std() == pytest.approx(0.05 * 10.0, rel=0.15)
+
+
+def _collect(port: int, seconds: float) -> list[Any]:
+    receiver = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    try:
+        messages = []
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            msg = receiver.recv_match(blocking=True, timeout=0.2)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                messages.append(msg)
+        return messages
+    finally:
+        receiver.close()
+
+
+def test_udp_stream_has_the_promised_messages_rates_and_frame() -> None:
+    route = _route()
+    start = StartFrame(350.0, 280.0, math.radians(-70.0))
+    noise = AutopilotNoise(drift_per_sqrt_s=0.2)
+    model = TelemetryModel.create(route, start, noise, np.random.default_rng(4), horizon_s=200.0)
+    port = _free_udp_port()
+
+    def clock() -> float:
+        return time.monotonic() + 5000.0
+
+    rates = StreamRates(heartbeat=1.0, attitude=20.0, highres_imu=50.0, local_position_ned=20.0)
+    stop = threading.Event()
+    autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=17, rates=rates,
+                              clock=clock, boot_time=clock() - 30.0, seed=6)
+    window = 2.5
+    collector: dict[str, list[Any]] = {}
+    reader = threading.Thread(target=lambda: collector.setdefault("msgs", _collect(port, window)))
+    reader.start()
+    time.sleep(0.3)  # the receiver binds first; a UDP sender to a closed port just loses datagrams
+    autopilot.start()
+    try:
+        reader.join(window + 5.0)
+    finally:
+        stop.set()
+        autopilot.join(5.0)
+    assert not autopilot.thread.is_alive()
+    by_type: dict[str, list[Any]] = defaultdict(list)
+    for msg in collector["msgs"]:
+        by_type[msg.get_type()].append(msg)
+    assert set(rates.as_dict()) <= set(by_type)
+    assert all(msg.get_srcSystem() == 17 for msg in collector["msgs"])
+    assert all(msg.get_msgbuf()[0] == 0xFD for msg in collector["msgs"]), "expected MAVLink 2 frames"
+    for name, rate in rates.as_dict().items():
+        if name == "HEARTBEAT":
+            assert len(by_type[name]) >= 1
+            continue
+        stamps = [m.time_boot_ms if name != "HIGHRES_IMU" else m.time_usec / 1000 for m in by_type[name]]
+        span_s = (max(stamps) - min(stamps)) / 1000.0
+        assert (len(stamps) - 1) / span_s == pytest.approx(rate, rel=0.2), name
+        assert Counter(stamps).most_common(1)[0][1] == 1, f"{name} repeats a timestamp"
+    first = by_type["LOCAL_POSITION_NED"][0]
+    assert 30_000 <= first.time_boot_ms <= 32_000, "time_boot_ms must come from the injected clock"
+    heartbeat = by_type["HEARTBEAT"][0]
+    assert heartbeat.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    worst = 0.0
+    for msg in by_type["LOCAL_POSITION_NED"]:
+        t = msg.time_boot_ms / 1000.0
+        world = start.to_world(np.array([msg.x, msg.y, msg.z]))
+        error = float(np.linalg.norm(world[:2] - route.pose_at(t).position[:2]))
+        bound = model.drift.max_abs_between(t - 1.0, t + 1.0) + 6 * noise.position_noise + 0.001 * 12.0
+        assert error <= bound, (t, error, bound)
+        worst = max(worst, error)
+    assert worst > 0.0
+    for msg in by_type["ATTITUDE"]:
+        pose = route.pose_at(msg.time_boot_ms / 1000.0)
+        assert abs(wrap_angle(msg.yaw + start.yaw_rad - pose.yaw)) < 0.01
+
+
+def test_autopilot_rejects_bad_settings() -> None:
+    model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), SILENT, np.random.default_rng(0), 10.0)
+    with pytest.raises(ValueError):
+        FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), system_id=0)
+    with pytest.raises(ValueError):
+        FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), rates=StreamRates(attitude=0.0))

@@ -1,0 +1,213 @@
+"""A fake flight controller: real MAVLink 2 over UDP, in the drone's own start frame, with noise and drift.
+
+`TelemetryModel` is the pure part (message field values for time t, noise drawn from a passed-in
+generator); `FakeAutopilot` is the thin thread that owns the pymavlink link and the send schedule.
+"""
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tools.swarm_sim.frames import StartFrame, wrap_angle
+from tools.swarm_sim.routes import Route, TruePose
+
+os.environ["MAVLINK20"] = "1"  # must precede the first pymavlink import in the process
+from pymavlink import mavutil  # noqa: E402
+
+# HIGHRES_IMU fields_updated: accel xyz, gyro xyz, abs pressure, pressure altitude, temperature (no magnetometer:
+# it would give away true north, which the agent must not see).
+IMU_FIELDS_UPDATED = 0b0111 | (0b0111 << 3) | (1 << 9) | (1 << 11) | (1 << 12)
+SEA_LEVEL_HPA = 1013.25
+
+
+@dataclass(frozen=True)
+class AutopilotNoise:
+    """Sensor noise (1-sigma per sample), per-drone biases (1-sigma of the draw) and position drift."""
+
+    accel_noise: float = 0.05
+    accel_bias: float = 0.03
+    gyro_noise: float = 0.002
+    gyro_bias: float = 0.001
+    attitude_noise: float = 0.001
+    position_noise: float = 0.02
+    velocity_noise: float = 0.03
+    drift_per_sqrt_s: float = 0.03
+    vertical_drift_per_sqrt_s: float = 0.01
+
+
+@dataclass(frozen=True)
+class StreamRates:
+    """Messages per second for each stream."""
+
+    heartbeat: float = 1.0
+    attitude: float = 20.0
+    highres_imu: float = 20.0
+    local_position_ned: float = 20.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {"HEARTBEAT": self.heartbeat, "ATTITUDE": self.attitude, "HIGHRES_IMU": self.highres_imu,
+                "LOCAL_POSITION_NED": self.local_position_ned}
+
+
+@dataclass(frozen=True, eq=False)
+class DriftWalk:
+    """A seeded random walk of the position estimate, sampled every step_s and interpolated: pure in t."""
+
+    step_s: float
+    offsets: np.ndarray
+
+    @classmethod
+    def create(cls, rng: np.random.Generator, noise: AutopilotNoise, horizon_s: float,
+               step_s: float = 1.0) -> DriftWalk:
+        steps = max(2, math.ceil(horizon_s / step_s) + 1)
+        sigma = np.array([noise.drift_per_sqrt_s] * 2 + [noise.vertical_drift_per_sqrt_s]) * math.sqrt(step_s)
+        increments = rng.normal(0.0, 1.0, size=(steps - 1, 3)) * sigma
+        return cls(step_s, np.vstack([np.zeros(3), np.cumsum(increments, axis=0)]))
+
+    def at(self, t: float) -> np.ndarray:
+        """Drift (3,) at time t; zero before boot, held after the horizon."""
+        grid = np.arange(len(self.offsets)) * self.step_s
+        return np.array([np.interp(t, grid, self.offsets[:, axis]) for axis in range(3)])
+
+    def max_abs_between(self, t0: float, t1: float) -> float:
+        """Largest horizontal drift magnitude over [t0, t1] (interpolation never exceeds the samples)."""
+        lo = max(0, int(math.floor(t0 / self.step_s)))
+        hi = min(len(self.offsets), int(math.ceil(t1 / self.step_s)) + 1)
+        return float(np.max(np.linalg.norm(self.offsets[lo:hi, :2], axis=1)))
+
+
+def start_frame_for(route: Route, rng: np.random.Generator) -> StartFrame:
+    """The drone's own frame: origin on the ground under where it starts, x axis at a random yaw."""
+    start = route.pose_at(0.0).position
+    return StartFrame(float(start[0]), float(start[1]), float(rng.uniform(-math.pi, math.pi)))
+
+
+@dataclass(frozen=True, eq=False)
+class TelemetryModel:
+    """Everything an autopilot reports at time t (seconds since boot = the route's clock), in the start frame."""
+
+    route: Route
+    start: StartFrame
+    noise: AutopilotNoise
+    accel_bias: np.ndarray
+    gyro_bias: np.ndarray
+    drift: DriftWalk
+
+    @classmethod
+    def create(cls, route: Route, start: StartFrame, noise: AutopilotNoise, rng: np.random.Generator,
+               horizon_s: float) -> TelemetryModel:
+        """Draw this drone's biases and drift walk once."""
+        return cls(route, start, noise, rng.normal(0.0, noise.accel_bias, 3), rng.normal(0.0, noise.gyro_bias, 3),
+                   DriftWalk.create(rng, noise, horizon_s))
+
+    def attitude(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
+        """ATTITUDE fields: local yaw = world yaw - start yaw; roll, pitch and body rates are frame-free."""
+        t = pose.t
+        angles = np.array([pose.roll, pose.pitch, pose.yaw - self.start.yaw_rad])
+        angles += rng.normal(0.0, self.noise.attitude_noise, 3)
+        rates = pose.body_rates + rng.normal(0.0, self.noise.gyro_noise, 3)
+        return {"time_boot_ms": _boot_ms(t), "roll": float(angles[0]), "pitch": float(angles[1]),
+                "yaw": wrap_angle(float(angles[2])), "rollspeed": float(rates[0]),
+                "pitchspeed": float(rates[1]), "yawspeed": float(rates[2])}
+
+    def highres_imu(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
+        """HIGHRES_IMU fields: body specific force and rates with bias and noise, baro altitude with drift."""
+        t = pose.t
+        acc = pose.specific_force_body + self.accel_bias + rng.normal(0.0, self.noise.accel_noise, 3)
+        gyro = pose.body_rates + self.gyro_bias + rng.normal(0.0, self.noise.gyro_noise, 3)
+        altitude = -float(pose.position[2]) - float(self.drift.at(t)[2])
+        return {"time_usec": int(round(t * 1e6)), "xacc": float(acc[0]), "yacc": float(acc[1]),
+                "zacc": float(acc[2]), "xgyro": float(gyro[0]), "ygyro": float(gyro[1]), "zgyro": float(gyro[2]),
+                "xmag": 0.0, "ymag": 0.0, "zmag": 0.0,
+                "abs_pressure": SEA_LEVEL_HPA * (1 - 2.25577e-5 * altitude) ** 5.25588,
+                "diff_pressure": 0.0, "pressure_alt": altitude, "temperature": 20.0,
+                "fields_updated": IMU_FIELDS_UPDATED}
+
+    def local_position_ned(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
+        """LOCAL_POSITION_NED fields: the true position in the start frame plus drift and noise."""
+        t = pose.t
+        position = self.start.to_local(pose.position) + self.drift.at(t)
+        position += rng.normal(0.0, self.noise.position_noise, 3)
+        velocity = self.start.rotate_to_local(pose.velocity) + rng.normal(0.0, self.noise.velocity_noise, 3)
+        return {"time_boot_ms": _boot_ms(t), "x": float(position[0]), "y": float(position[1]),
+                "z": float(position[2]), "vx": float(velocity[0]), "vy": float(velocity[1]),
+                "vz": float(velocity[2])}
+
+    @staticmethod
+    def heartbeat() -> dict[str, Any]:
+        """A flying, armed generic quadrotor."""
+        return {"type": mavutil.mavlink.MAV_TYPE_QUADROTOR, "autopilot": mavutil.mavlink.MAV_AUTOPILOT_GENERIC,
+                "base_mode": mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                | mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                "custom_mode": 0, "system_status": mavutil.mavlink.MAV_STATE_ACTIVE}
+
+
+def _boot_ms(t: float) -> int:
+    """MAVLink's uint32 milliseconds since boot (never negative)."""
+    return max(0, int(t * 1000.0)) % (1 << 32)
+
+
+class FakeAutopilot:
+    """Streams a TelemetryModel as MAVLink 2 to `address` (e.g. udpout:127.0.0.1:14550) until `stop` is set.
+
+    Route time t = clock() - boot_time (default: the clock when the thread starts), so a camera on the same
+    clock and boot_time renders the same instant; time_boot_ms is t in milliseconds.
+    """
+
+    def __init__(self, model: TelemetryModel, address: str, stop: threading.Event, system_id: int = 1,
+                 rates: StreamRates | None = None, clock: Callable[[], float] = time.monotonic,
+                 boot_time: float | None = None, seed: int = 0) -> None:
+        if not 1 <= system_id <= 255:
+            raise ValueError(f"system_id must be 1..255, got {system_id}")
+        self.rates = rates or StreamRates()
+        if any(not (0 < rate <= 1000) for rate in self.rates.as_dict().values()):
+            raise ValueError(f"stream rates must be in (0, 1000] Hz, got {self.rates}")
+        self.model, self.address, self.stop, self.system_id = model, address, stop, system_id
+        self.clock, self.boot_time, self.seed = clock, boot_time, seed
+        self.sent: Counter[str] = Counter()
+        self.thread = threading.Thread(target=self.run, name=f"fake-autopilot-{system_id}", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def join(self, timeout: float | None = None) -> None:
+        self.thread.join(timeout)
+
+    def run(self) -> None:
+        link = mavutil.mavlink_connection(self.address, source_system=self.system_id, source_component=1)
+        try:
+            self._stream(link)
+        finally:
+            link.close()
+
+    def _stream(self, link: Any) -> None:
+        rng = np.random.default_rng(self.seed)
+        boot = self.clock() if self.boot_time is None else self.boot_time
+        periods = {name: 1.0 / rate for name, rate in self.rates.as_dict().items()}
+        due = dict.fromkeys(periods, self.clock())
+        senders: dict[str, Callable[[TruePose], None]] = {
+            "HEARTBEAT": lambda pose: link.mav.heartbeat_send(**self.model.heartbeat()),
+            "ATTITUDE": lambda pose: link.mav.attitude_send(**self.model.attitude(pose, rng)),
+            "HIGHRES_IMU": lambda pose: link.mav.highres_imu_send(**self.model.highres_imu(pose, rng)),
+            "LOCAL_POSITION_NED": lambda pose: link.mav.local_position_ned_send(
+                **self.model.local_position_ned(pose, rng)),
+        }
+        while not self.stop.is_set():
+            now = self.clock()
+            ready = [name for name, when in due.items() if when <= now]
+            if ready:
+                pose = self.model.route.pose_at(now - boot)  # one true pose per tick, shared by its messages
+                for name in ready:
+                    senders[name](pose)
+                    self.sent[name] += 1
+                    late = now - due[name]
+                    due[name] = due[name] + periods[name] if late < periods[name] else now + periods[name]
+            self.stop.wait(max(0.0, min(due.values()) - self.clock()))
