@@ -5,6 +5,7 @@ sub-bins scaled to [0, 1], sub-bin by sub-bin in row-major order: 3x3 sub-bins g
 """
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from dataclasses import dataclass
@@ -74,26 +75,38 @@ def validate_frame(frame: object, grid: Grid, expected_shape: tuple[int, ...] | 
     return frame
 
 
-def _edges(length: int, parts: int) -> np.ndarray:
-    """Integer boundaries cutting `length` pixels into `parts` near-equal spans (parts + 1 values)."""
-    return (np.arange(parts + 1) * length) // parts
+@dataclass(frozen=True)
+class _Layout:
+    """Where the sub-bins of one frame size lie: row bands, column starts, 1 / (255 * area)."""
+
+    bands: tuple[tuple[int, int], ...]
+    column_starts: np.ndarray
+    inverse_areas: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _layout(height: int, width: int, grid: Grid) -> _Layout:
+    """Sub-bin boundaries cut each side into near-equal integer spans; computed once per frame size."""
+    n_rows, n_cols = grid.rows * grid.sub_rows, grid.cols * grid.sub_cols
+    ys = (np.arange(n_rows + 1) * height) // n_rows
+    xs = (np.arange(n_cols + 1) * width) // n_cols
+    areas = np.diff(ys)[:, None, None] * np.diff(xs)[None, :, None] * 255.0
+    return _Layout(tuple((int(a), int(b)) for a, b in zip(ys[:-1], ys[1:])), xs[:-1], 1.0 / areas)
 
 
 def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     """Vectors of all bins, shape (n_bins, vector_length) float64 in [0, 1], bins in row-major order.
 
     Exact sub-bin means: one SIMD row-sum (cv2.reduce) per band of sub-bin rows, then a column
-    reduceat; about 3x cheaper here than an area resize to the sub-bin grid, which is not exact.
+    reduceat; about 3x cheaper here than an area resize to the sub-bin grid (which also rounds).
     """
     height, width = frame.shape[:2]
-    n_rows, n_cols = grid.rows * grid.sub_rows, grid.cols * grid.sub_cols
-    ys, xs = _edges(height, n_rows), _edges(width, n_cols)
-    band_sums = np.empty((n_rows, width, 3), dtype=np.int32)
-    for i in range(n_rows):
-        cv2.reduce(frame[ys[i] : ys[i + 1]], 0, cv2.REDUCE_SUM, dst=band_sums[i : i + 1], dtype=cv2.CV_32S)
-    sums = np.add.reduceat(band_sums, xs[:-1], axis=1, dtype=np.int64)  # int32 could overflow on huge frames
-    areas = np.diff(ys)[:, None, None] * np.diff(xs)[None, :, None] * 255.0
-    means = sums / areas
+    layout = _layout(height, width, grid)
+    band_sums = np.empty((len(layout.bands), width, 3), dtype=np.int32)
+    for i, (top, bottom) in enumerate(layout.bands):
+        cv2.reduce(frame[top:bottom], 0, cv2.REDUCE_SUM, dst=band_sums[i : i + 1], dtype=cv2.CV_32S)
+    # int64 for the column sums: int32 could overflow on huge frames.
+    means = np.add.reduceat(band_sums, layout.column_starts, axis=1, dtype=np.int64) * layout.inverse_areas
     blocks = means.reshape(grid.rows, grid.sub_rows, grid.cols, grid.sub_cols, 3).transpose(0, 2, 1, 3, 4)
     return blocks.reshape(grid.n_bins, grid.vector_length)
 
