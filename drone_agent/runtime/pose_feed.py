@@ -1,0 +1,82 @@
+"""Poses on the host clock: MAVLink batches in, "where was I when this frame was taken" out.
+
+Estimators stamp poses with the autopilot's own clock (boot time); frames are stamped by the host.
+The offset between the two is the smallest (receive time - sample time) seen recently: link latency
+only ever adds to it, so the minimum over a window is the best estimate, and a reboot of the
+autopilot (its clock jumps back) simply resets the window.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter, deque
+from collections.abc import Iterable
+from typing import Any
+
+from drone_agent.navigation.pose import Pose, PoseEstimator, PoseHistory
+
+# Small gaps between a frame and the newest pose are bridged by holding the newest pose.
+DEFAULT_HOLD_S = 0.25
+
+
+class ClockOffset:
+    """host_time - autopilot_time, as the minimum over the last `window` samples."""
+
+    def __init__(self, window: int = 256) -> None:
+        self._offsets: deque[float] = deque(maxlen=window)
+        self._last_sample = float("-inf")
+        self.resets = 0
+
+    def observe(self, sample_time: float, host_time: float) -> None:
+        """Fold in one message's sample time and the host time it was received (or logged) at."""
+        if sample_time < self._last_sample - 1.0:
+            self._offsets.clear()
+            self.resets += 1
+        self._last_sample = sample_time
+        self._offsets.append(host_time - sample_time)
+
+    @property
+    def value(self) -> float | None:
+        """The offset, or None before the first sample."""
+        return min(self._offsets) if self._offsets else None
+
+
+class PoseFeed:
+    """Feeds an estimator and keeps the poses it makes, re-stamped on the host clock."""
+
+    def __init__(self, estimator: PoseEstimator, capacity: int = 4096, hold_s: float = DEFAULT_HOLD_S) -> None:
+        self.estimator = estimator
+        self.history = PoseHistory(capacity)
+        self.clock = ClockOffset()
+        self.hold_s = hold_s
+        self.skipped: Counter[str] = Counter()
+        self.messages = 0
+
+    def feed(self, messages: Iterable[Any]) -> int:
+        """Run a batch through the estimator; the number of poses added.
+
+        The clock is observed on the messages that made a pose, so other systems on the link (a
+        ground station, a companion computer) with clocks of their own cannot disturb it.
+        """
+        added = 0
+        for msg in messages:
+            self.messages += 1
+            pose = self.estimator.update(msg)
+            if pose is None:
+                continue
+            host_time = getattr(msg, "_timestamp", None)
+            if isinstance(host_time, float):
+                self.clock.observe(pose.time, host_time)
+            offset = self.clock.value
+            if offset is None:
+                self.skipped["no_clock"] += 1
+                continue
+            if self.history.add(dataclasses.replace(pose, time=pose.time + offset)):
+                added += 1
+        return added
+
+    def at(self, t: float) -> Pose:
+        """The pose at host time t; just past the newest pose the newest one is held. Raises PoseOutOfRange."""
+        span = self.history.span()
+        if span is not None and span[1] < t <= span[1] + self.hold_s:
+            return self.history.at(span[1])
+        return self.history.at(t)
