@@ -108,7 +108,8 @@ def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     # int64 for the column sums: int32 could overflow on huge frames.
     means = np.add.reduceat(band_sums, layout.column_starts, axis=1, dtype=np.int64) * layout.inverse_areas
     blocks = means.reshape(grid.rows, grid.sub_rows, grid.cols, grid.sub_cols, 3).transpose(0, 2, 1, 3, 4)
-    return blocks.reshape(grid.n_bins, grid.vector_length)
+    vectors: np.ndarray = blocks.reshape(grid.n_bins, grid.vector_length)
+    return vectors
 
 
 def is_finite_time(t: object) -> bool:
