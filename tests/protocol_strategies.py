@@ -103,3 +103,26 @@ def example_descriptor(origin: str = "d07", seq: int = 300) -> LandmarkDescripto
         origin=origin, seq=seq, captured_at=1765690000.125, position=(12.5, -40.25, 0.0), sigma=1.5,
         scheme="hsv888", histogram=histogram, density=0.42, has_image=True,
     )
+
+
+def example_messages() -> list[Message]:
+    """One realistic message of every kind, each field populated."""
+    ref = LandmarkRef(origin="d02", seq=7)
+    return [
+        example_descriptor(),
+        Digest(agent="d01", next_seq=12, held={"d01": 11, "d02": 7, "d03": 0}),
+        SyncRequest(requester="d01", origin="d02", ranges=(SeqRange(first=0, last=3), SeqRange(first=8, last=9))),
+        Status(
+            agent="d01", uptime_s=62.5, own_landmarks=12, peer_landmarks=20, fused_landmarks=25,
+            peers_seen=("d02", "d03"), alignment=Alignment.PARTIAL, consensus_origin="d01",
+            aligned_origins=("d01", "d02"), traffic={KeyKind.LANDMARK: Traffic(msgs_in=20, bytes_in=11920)},
+            rejected={"bad_mac": 3}, sources={"camera": SourceHealth(ok=True), "mavlink": SourceHealth(ok=False, detail="no heartbeat")},
+            map_hash="9f" * 32, position=(10.0, -3.5, -40.0),
+        ),
+        GlobalMap(
+            agent="d01", consensus_origin="d01", map_hash="9f" * 32,
+            frames={"d01": FramePose(x=0.0, y=0.0, z=0.0, yaw=0.0), "d02": FramePose(x=5.0, y=-2.0, z=0.0, yaw=0.3, rotation=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))},
+            landmarks=(FusedLandmark(position=(1.0, 2.0, 0.0), sigma=0.8, sources=(ref, LandmarkRef(origin="d01", seq=3))),),
+        ),
+        LandmarkImage(origin="d02", seq=7, jpeg=JPEG_MAGIC + bytes(range(200))),
+    ]
