@@ -62,17 +62,18 @@ def test_peer_duplicates_are_harmless_and_version_vector_counts_contiguous(tmp_p
     with StateStore(tmp_path, "d1", "s") as store:
         batch = [HeldLandmark("p2", seq, blob_for("p2", seq)) for seq in (1, 2, 3, 5)]
         batch += [HeldLandmark("p3", seq, blob_for("p3", seq)) for seq in (2, 3)]
-        assert store.add_peers(batch) == 6
+        batch += [HeldLandmark("p4", seq, blob_for("p4", seq)) for seq in (1, 2, 4, 5, 6)]
+        assert store.add_peers(batch) == 11
         assert store.add_peers(batch) == 0
         assert store.add_peer("p2", 4, blob_for("p2", 4)) is True
         assert store.add_peer("p2", 4, b"a different body") is False
         store.add_own(1, blob_for("d1", 1), None)
-        assert store.version_vector() == {"d1": 1, "p2": 5, "p3": 0}
+        assert store.version_vector() == {"d1": 1, "p2": 5, "p3": 0, "p4": 2}
         assert store.blobs("p2", 2, 4) == [(s, blob_for("p2", s)) for s in (2, 3, 4)]
         assert store.blobs("p2", 1, 5, limit=2) == [(1, blob_for("p2", 1)), (2, blob_for("p2", 2))]
         held = store.all_landmarks()
         keys = [(h.origin, h.seq) for h in held]
-        assert keys == sorted(keys) and len(keys) == 8
+        assert keys == sorted(keys) and len(keys) == 13
         assert all(h.blob == blob_for(h.origin, h.seq) for h in held)
         with pytest.raises(ValueError, match="use add_own"):
             store.add_peer("d1", 7, b"x")

@@ -32,8 +32,8 @@ _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL) WITHOUT ROWID;
 CREATE TABLE own_landmark (seq INTEGER PRIMARY KEY, blob BLOB NOT NULL, jpeg BLOB);
 CREATE TABLE peer_landmark (
-    origin TEXT NOT NULL, seq INTEGER NOT NULL, blob BLOB NOT NULL, PRIMARY KEY (origin, seq)
-) WITHOUT ROWID;
+    origin TEXT NOT NULL, seq INTEGER NOT NULL, blob BLOB NOT NULL, UNIQUE (origin, seq)
+);
 CREATE TABLE counter (name TEXT PRIMARY KEY, value INTEGER NOT NULL) WITHOUT ROWID;
 """
 
@@ -287,19 +287,28 @@ class StateStore:
     def version_vector(self) -> dict[str, int]:
         """Highest contiguous seq held from 1 per origin (0 when seq 1 is missing), own included."""
         with self._lock:
-            rows = self._db.execute(
-                """
-                SELECT origin, SUM(seq = rn) FROM (
-                    SELECT origin, seq, ROW_NUMBER() OVER (PARTITION BY origin ORDER BY seq) AS rn
-                    FROM peer_landmark
-                ) GROUP BY origin
-                """
-            ).fetchall()
+            vector: dict[str, int] = {}
+            summary = "SELECT origin, COUNT(*), MIN(seq), MAX(seq) FROM peer_landmark GROUP BY origin"
+            for origin, count, lowest, highest in self._db.execute(summary).fetchall():
+                if lowest != 1:
+                    vector[origin] = 0
+                elif count == highest:
+                    vector[origin] = int(highest)
+                else:
+                    vector[origin] = self._end_of_first_run(origin)
             own = self._next_seq - 1
-        vector = {origin: int(count) for origin, count in rows}
         if own:
             vector[self.agent_id] = own
         return dict(sorted(vector.items()))
+
+    def _end_of_first_run(self, origin: str) -> int:
+        """The last seq of the run starting at 1 (an index-only search; seq 1 must be held)."""
+        row = self._db.execute(
+            "SELECT MIN(p.seq) FROM peer_landmark AS p WHERE p.origin = ? AND NOT EXISTS "
+            "(SELECT 1 FROM peer_landmark AS q WHERE q.origin = p.origin AND q.seq = p.seq + 1)",
+            (origin,),
+        ).fetchone()
+        return int(row[0])
 
     def blobs(
         self, origin: str, first_seq: int, last_seq: int, limit: int = 1000
