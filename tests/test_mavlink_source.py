@@ -301,3 +301,46 @@ def test_nan_fields_on_the_wire_are_skipped_and_counted(tmp_path: Path) -> None:
     assert dict(dead_reckoning.skipped) == {"non_finite": 2}
     assert dict(autopilot.skipped) == {"non_finite": 2}
     assert poses == 1
+
+
+def test_a_link_sending_only_garbage_turns_degraded_and_still_stops() -> None:
+    """Noise (a wrong baud rate, say) is bad data, not messages: the link is silent, and stop() works."""
+    port = free_port(socket.SOCK_DGRAM)
+    noise = random.Random(3)
+    stop_noise = threading.Event()
+
+    def spray() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop_noise.is_set():
+                s.sendto(bytes([0xFD]) + noise.randbytes(200), ("127.0.0.1", port))
+                stop_noise.wait(0.001)
+
+    async def scenario() -> None:
+        sink = Collector()
+        source = MavlinkSource(f"udpin:127.0.0.1:{port}", asyncio.get_running_loop(), sink.on_batch,
+                               on_state=sink.on_state, silence_s=0.2, reconnect_after_s=30.0)
+        source.start()
+        sprayer = threading.Thread(target=spray, daemon=True)
+        try:
+            assert await until(lambda: source.stats.connects == 1)
+            sprayer.start()
+            assert await until(lambda: source.stats.bad_data > 50 and source.state is LinkState.DEGRADED)
+        finally:
+            await asyncio.to_thread(source.stop)
+            stop_noise.set()
+            await asyncio.to_thread(sprayer.join, 5.0)
+        assert source.finished and source.state is LinkState.STOPPED
+        assert source.stats.messages == len(sink.messages)  # whatever noise passed a CRC is delivered
+
+    asyncio.run(scenario())
+
+
+def test_unknown_message_ids_are_dropped_because_their_crc_cannot_be_checked(tmp_path: Path) -> None:
+    """Random noise decodes as 'unknown id' messages about 3% of the time; they must not count as traffic."""
+    payload = bytes(range(10))
+    unknown = bytes([0xFD, len(payload), 0, 0, 0, 1, 1, 0xEE, 0xEE, 0x7F]) + payload + b"\x12\x34"
+    good = Packer().pack(MAV.MAVLink_attitude_message(5, 0, 0, 0, 0, 0, 0))
+    stats = LinkStats()
+    log = write_tlog(tmp_path / "unknown.tlog", [(1.0, unknown), (1.1, good)])
+    assert [m.get_type() for m in iter_messages(str(log), stats)] == ["ATTITUDE"]
+    assert (stats.unknown, stats.messages, stats.bad_data) == (1, 1, 0)

@@ -52,6 +52,7 @@ class LinkStats:
     messages: int = 0
     bad_data: int = 0  # BAD_DATA records: bad prefixes, CRC failures, undecodable payloads
     bad_bytes: int = 0
+    unknown: int = 0  # messages of ids unknown to the dialect (unverifiable CRC), dropped
     receive_errors: int = 0  # pymavlink's total_receive_errors (CRC failures among them), all links
     decode_errors: int = 0
     dropped: int = 0
@@ -85,29 +86,34 @@ def _receive_errors(conn: Any) -> int:
     return int(getattr(conn.mav, "total_receive_errors", 0))
 
 
-def read_message(conn: Any, stats: LinkStats) -> Any | None:
-    """The next good message from `conn`, or None when no bytes are waiting (or a log ended).
-
-    BAD_DATA records and decoder exceptions are counted and skipped.
-    """
-    failures = 0
-    while True:
+def read_record(conn: Any, stats: LinkStats) -> Any | None:
+    """The next record from `conn`: a message, a counted BAD_DATA, or None when no bytes are waiting
+    (or a log ended). Bad records are returned, not skipped, so a link that sends only garbage
+    still lets its reader check for silence and stop requests."""
+    for _ in range(MAX_CONSECUTIVE_DECODE_ERRORS):
         try:
             msg = conn.recv_msg()
         except DECODE_ERRORS as error:
             stats.decode_errors += 1
-            failures += 1
-            if failures >= MAX_CONSECUTIVE_DECODE_ERRORS:
-                raise OSError(f"MAVLink stream undecodable: {error}") from error
+            last_error = error
             continue
         if msg is None:
             return None
-        if msg.get_type() == "BAD_DATA":
+        if isinstance(msg, mavutil.mavlink.MAVLink_unknown):
+            stats.unknown += 1
+        elif is_bad(msg):
             stats.bad_data += 1
             stats.bad_bytes += len(getattr(msg, "data", b""))
-            continue
-        stats.messages += 1
+        else:
+            stats.messages += 1
         return msg
+    raise OSError(f"MAVLink stream undecodable: {last_error}")
+
+
+def is_bad(msg: Any) -> bool:
+    """True for BAD_DATA records (bad prefix, CRC failure, undecodable payload) and for messages of
+    ids the dialect does not know: pymavlink cannot check their CRC, so random noise passes as them."""
+    return bool(msg.get_type() == "BAD_DATA" or isinstance(msg, mavutil.mavlink.MAVLink_unknown))
 
 
 def iter_messages(url: str, stats: LinkStats | None = None) -> Iterator[Any]:
@@ -120,9 +126,10 @@ def iter_messages(url: str, stats: LinkStats | None = None) -> Iterator[Any]:
     counters.connects += 1
     base_errors = counters.receive_errors
     try:
-        while (msg := read_message(conn, counters)) is not None:
+        while (msg := read_record(conn, counters)) is not None:
             counters.receive_errors = base_errors + _receive_errors(conn)
-            yield msg
+            if not is_bad(msg):
+                yield msg
         counters.receive_errors = base_errors + _receive_errors(conn)
     finally:
         conn.close()
@@ -269,19 +276,22 @@ class MavlinkSource:
         last_message = time.monotonic()
         anchor: tuple[float, float] | None = None  # (recorded time, monotonic time) for paced replay
         while not self._stop.is_set():
-            msg = read_message(conn, self.stats)
+            msg = read_record(conn, self.stats)
             self.stats.receive_errors = base_errors + _receive_errors(conn)
             now = time.monotonic()
-            if msg is None:
+            if msg is None and self.is_log:
+                return received
+            if msg is None or is_bad(msg):
                 if self.is_log:
-                    return received
+                    continue
                 silent = now - last_message
                 if silent >= self._reconnect_after_s:
-                    log.warning("MAVLink %s: silent for %.1f s; reconnecting", self.url, silent)
+                    log.warning("MAVLink %s: no message for %.1f s; reconnecting", self.url, silent)
                     return received
                 if silent >= self._silence_s:
                     self._set_state(LinkState.DEGRADED)
-                conn.select(self._poll_s)
+                if msg is None:
+                    conn.select(self._poll_s)
                 continue
             received = True
             last_message = now
