@@ -1,0 +1,153 @@
+"""Scoring a recovered map against the simulator's ground truth, and the PNG of the map over the world."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from tools.swarm_sim.frames import StartFrame
+from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
+from tools.swarm_sim.routes import assign_routes
+from tools.swarm_sim.truth import (Frame2D, RunTruth, frame_errors, frame_to_world, landmark_rms,
+                                   match_precision, overlapping_pairs, rigid_fit_2d, transform_precision)
+from tools.swarm_sim.world import generate_world, world_info_for
+
+TRUTH = RunTruth({
+    "a": StartFrame(300.0, 200.0, math.radians(35.0)),
+    "b": StartFrame(520.0, 260.0, math.radians(-120.0)),
+    "c": StartFrame(310.0, 480.0, math.radians(170.0)),
+})
+
+
+def test_true_transform_maps_one_drones_local_coordinates_into_anothers() -> None:
+    world_points = np.array([[350.0, 260.0], [410.0, 330.0], [280.0, 500.0]])
+    for origin in "abc":
+        for consensus in "abc":
+            local_origin = TRUTH.starts[origin].to_local(world_points)
+            local_consensus = TRUTH.starts[consensus].to_local(world_points)
+            mapped = TRUTH.true_transform(origin, consensus).apply(local_origin)
+            assert np.allclose(mapped, local_consensus, atol=1e-9)
+    with pytest.raises(ValueError):
+        TRUTH.true_transform("a", "zz")
+
+
+def test_frame_errors_are_zero_for_the_truth_and_the_known_offset_when_perturbed() -> None:
+    perfect = {o: TRUTH.true_transform(o, "a") for o in "abc"}
+    for error in frame_errors(TRUTH, "a", perfect).values():
+        assert error.yaw_deg == pytest.approx(0.0, abs=1e-9) and error.translation_m == pytest.approx(0.0, abs=1e-9)
+    true_b = perfect["b"]
+    perturbed = dict(perfect, b=Frame2D(true_b.yaw_rad + math.radians(2.0), true_b.tx + 3.0, true_b.ty - 4.0))
+    errors = frame_errors(TRUTH, "a", perturbed)
+    assert errors["b"].yaw_deg == pytest.approx(2.0) and errors["b"].translation_m == pytest.approx(5.0)
+    assert errors["c"].yaw_deg == pytest.approx(0.0, abs=1e-9)
+
+
+def test_landmark_rms_recovers_zero_for_perfect_and_the_radial_error_when_perturbed() -> None:
+    angles = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    world = np.column_stack([400 + 80 * np.cos(angles), 300 + 80 * np.sin(angles)])
+    to_consensus = frame_to_world(TRUTH.starts["b"]).inverse()
+    perfect = landmark_rms(to_consensus.apply(world), world)
+    assert perfect.rms_m == pytest.approx(0.0, abs=1e-9) and perfect.count == 24
+    recovered = perfect.consensus_to_world
+    expected = frame_to_world(TRUTH.starts["b"])
+    assert (recovered.yaw_rad, recovered.tx, recovered.ty) == pytest.approx(
+        (expected.yaw_rad, expected.tx, expected.ty))
+    # A radial push of 1.5 m cannot be undone by any rotation or translation: the RMS left is exactly 1.5 m.
+    pushed = np.column_stack([400 + 81.5 * np.cos(angles), 300 + 81.5 * np.sin(angles)])
+    assert landmark_rms(to_consensus.apply(pushed), world).rms_m == pytest.approx(1.5)
+
+
+def test_rigid_fit_recovers_a_known_motion_and_rejects_bad_input() -> None:
+    rng = np.random.default_rng(1)
+    source = rng.uniform(-100, 100, (30, 2))
+    motion = Frame2D(math.radians(-63.0), 12.5, -40.0)
+    fit = rigid_fit_2d(source, motion.apply(source))
+    assert (fit.yaw_rad, fit.tx, fit.ty) == pytest.approx((motion.yaw_rad, motion.tx, motion.ty))
+    with pytest.raises(ValueError):
+        rigid_fit_2d(source, source[:-1])
+    with pytest.raises(ValueError):
+        rigid_fit_2d(source[:1], source[:1])
+    bad = source.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError):
+        landmark_rms(bad, source)
+
+
+def test_match_precision_counts_matches_that_are_truly_the_same_ground() -> None:
+    a = np.zeros((10, 2))
+    b = np.zeros((10, 2))
+    b[7:] = [[50.0, 0.0], [0.0, 12.0], [9.0, 9.0]]
+    b[:7, 0] = np.linspace(0.0, 9.0, 7)
+    score = match_precision(a, b, tolerance_m=10.0)
+    assert (score.correct, score.total) == (7, 10) and score.precision == pytest.approx(0.7)
+    assert match_precision(np.empty((0, 2)), np.empty((0, 2)), 10.0).precision is None
+
+
+def test_transform_precision_needs_true_overlap_and_agreement_with_truth() -> None:
+    good = TRUTH.true_transform("b", "a")
+    wrong = TRUTH.true_transform("c", "a")
+    accepted = {
+        ("b", "a"): good,
+        ("c", "a"): Frame2D(wrong.yaw_rad + math.radians(20.0), wrong.tx, wrong.ty),
+        ("c", "b"): TRUTH.true_transform("c", "b"),
+    }
+    overlapping = [frozenset("ab"), frozenset("ac")]
+    score = transform_precision(TRUTH, accepted, overlapping)
+    assert (score.correct, score.total, score.relevant) == (1, 3, 2)
+    assert score.precision == pytest.approx(1 / 3) and score.recall == pytest.approx(0.5)
+    assert transform_precision(TRUTH, {}, overlapping).precision is None
+
+
+def test_overlapping_pairs_follow_shared_ground() -> None:
+    line = np.linspace(0.0, 300.0, 50)
+    tracks = {
+        "a": np.column_stack([line, np.zeros(50)]),
+        "b": np.column_stack([line, np.full(50, 80.0)]),
+        "c": np.column_stack([line, np.full(50, 400.0)]),
+        "d": np.full((3, 2), np.nan),
+    }
+    assert overlapping_pairs(tracks, footprint_radius_m=50.0) == {frozenset("ab")}
+    assert overlapping_pairs(tracks, footprint_radius_m=30.0) == set()
+    routes = assign_routes(area_layout(4), seed=2, duration_s=150.0)
+    times = np.linspace(0.0, 150.0, 300)
+    flown = {str(i): r.track(times)[:, :2] for i, r in enumerate(routes)}
+    pairs = overlapping_pairs(flown, footprint_radius_m=0.5 * 60.0 * math.tan(math.radians(35.0)) * 2)
+    assert {frozenset("01"), frozenset("02"), frozenset("13"), frozenset("23")} <= pairs
+
+
+def test_run_truth_round_trips_through_plain_dicts_and_rejects_bad_ones() -> None:
+    assert RunTruth.from_dict(TRUTH.to_dict()) == RunTruth(dict(sorted(TRUTH.starts.items())))
+    with pytest.raises(ValueError):
+        RunTruth.from_dict({"a": {"north_m": 1.0, "east_m": 2.0}})
+    with pytest.raises(ValueError):
+        RunTruth.from_dict({"a": {"north_m": "x", "east_m": 2.0, "yaw_rad": 0.0}})
+    with pytest.raises(ValueError):
+        RunTruth.from_dict({"a": {"north_m": float("inf"), "east_m": 2.0, "yaw_rad": 0.0}})
+
+
+def test_map_png_is_a_valid_non_blank_image_of_the_expected_size(tmp_path: Path) -> None:
+    layout = area_layout(4, cell_m=100.0, margin_m=40.0)
+    info = world_info_for(layout, seed=3, metres_per_pixel=0.5)
+    world = generate_world(info)
+    routes = assign_routes(layout, seed=3, duration_s=60.0)
+    times = np.linspace(0.0, 60.0, 200)
+    true_tracks = {f"d{i}": r.track(times)[:, :2] for i, r in enumerate(routes)}
+    estimated = {name: track + np.array([3.0, -2.0]) for name, track in true_tracks.items()}
+    starts = {name: StartFrame(*track[0], 0.3 * i) for i, (name, track) in enumerate(true_tracks.items())}
+    layers = MapLayers(true_tracks, estimated, np.vstack([t[::40] for t in true_tracks.values()]), starts,
+                       {n: (s.north_m + 2.0, s.east_m, s.yaw_rad + 0.05) for n, s in starts.items()})
+    path = write_map_png(tmp_path / "map.png", world, info, layers, max_side_px=400)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    image = cv2.imread(str(path))
+    assert image.shape == (400, 400, 3)
+    assert image.reshape(-1, 3).std(axis=0).min() > 10
+    for name, colour in drone_colours(list(true_tracks)).items():
+        assert np.sum(np.all(image == np.array(colour, np.uint8), axis=2)) > 50, f"{name}'s track is missing"
+    empty = cv2.imread(str(write_map_png(tmp_path / "empty.png", world, info, MapLayers(), max_side_px=400)))
+    assert np.mean(np.any(image != empty, axis=2)) > 0.01, "layers must show over the background"
+    with pytest.raises(OSError):
+        write_map_png(tmp_path / "missing-dir" / "map.png", world, info, layers, max_side_px=400)
