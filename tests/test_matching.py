@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drone_agent.mapping.matching import match_candidates
+from drone_agent.mapping.matching import HeldDescriptors, match_candidates
 from drone_agent.mapping.synthetic import random_histograms
 from drone_agent.perception.descriptor import normalised
 
@@ -55,3 +55,30 @@ def test_empty_sides_and_bad_parameters() -> None:
         match_candidates(some, some, top_k=0)
     with pytest.raises(ValueError):
         match_candidates(some, some, min_correlation=1.5)
+
+
+def test_held_descriptors_equal_an_opencv_loop_and_grow() -> None:
+    rng = np.random.default_rng(5)
+    held = random_histograms(rng, 300)
+    bank = HeldDescriptors(capacity=16)
+    for chunk in np.array_split(held, 7):
+        bank.add(chunk)
+    assert bank.count == 300
+    query = random_histograms(rng, 1)[0]
+    expected = np.array([cv2.compareHist(query.astype(np.float32), row.astype(np.float32), cv2.HISTCMP_CORREL)
+                         for row in held])
+    assert np.allclose(bank.correlate(query), expected, atol=1e-5)
+    near = noisy_copies(rng, held[[17, 230]], 3.0)
+    assert set(bank.matches(near[0]).tolist()) == {17}
+    assert 230 in bank.matches(near[1]).tolist()
+
+
+def test_held_descriptors_refuse_bad_histograms_and_flat_queries_match_nothing() -> None:
+    bank = HeldDescriptors()
+    bank.add(random_histograms(np.random.default_rng(6), 4))
+    assert not np.any(bank.correlate(np.full(512, 7, dtype=np.uint8)))
+    for bad in (np.zeros(511), np.full(512, np.nan), -np.ones(512)):
+        with pytest.raises(ValueError):
+            bank.correlate(bad)
+        with pytest.raises(ValueError):
+            bank.add(bad)

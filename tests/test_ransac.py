@@ -8,7 +8,8 @@ import pytest
 
 from drone_agent.mapping.alignment import Model
 from drone_agent.mapping.params import MappingParams
-from drone_agent.mapping.ransac import DEGENERATE, TOO_FEW_CANDIDATES, robust_align
+from drone_agent.mapping.ransac import (DEGENERATE, NOT_SIGNIFICANT, TOO_FEW_CANDIDATES, false_alarms,
+                                         robust_align)
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
 
@@ -142,3 +143,22 @@ def test_malformed_arrays_are_our_misuse() -> None:
         robust_align(np.zeros((5, 2)), np.zeros((5, 2)), MappingParams(), np.random.default_rng(0))
     with pytest.raises(ValueError):
         robust_align(np.zeros((5, 3)), np.zeros((4, 3)), MappingParams(), np.random.default_rng(0))
+
+
+def test_false_alarms_fall_with_support_and_rise_with_candidates() -> None:
+    assert false_alarms(50, 20, 2, 0.001) < 1e-20
+    assert false_alarms(50, 6, 2, 0.001) < false_alarms(50, 5, 2, 0.001) < false_alarms(500, 5, 2, 0.001)
+    assert false_alarms(50, 2, 2, 0.001) == math.comb(50, 2)
+
+
+def test_a_few_agreeing_matches_lost_among_hundreds_are_not_significant() -> None:
+    """Four true matches among 300 unrelated ones: RANSAC finds them, but chance could too."""
+    rng = np.random.default_rng(13)
+    truth = random_pose(rng, 100.0)
+    a = np.column_stack([rng.uniform(0, 300, (304, 2)), np.zeros(304)])
+    b = np.column_stack([rng.uniform(0, 300, (304, 2)), np.zeros(304)])
+    b[:4] = truth.apply(a[:4])
+    strict = robust_align(a, b, MappingParams(inlier_threshold_m=10.0, iterations=2000), np.random.default_rng(1))
+    assert not strict.accepted and strict.reason == NOT_SIGNIFICANT and strict.false_alarms > 1.0
+    loose = MappingParams(inlier_threshold_m=10.0, iterations=2000, max_false_alarms=math.inf)
+    assert robust_align(a, b, loose, np.random.default_rng(1)).inliers >= 4

@@ -41,21 +41,36 @@ class MatchedPair:
 
 def fuse_landmarks(placed: Mapping[str, PlacedOrigin], matches: Iterable[MatchedPair],
                    radius_m: float) -> list[FusedLandmark]:
-    """Union-find over matches within `radius_m` in a shared frame; every landmark appears exactly once."""
-    sets: UnionFind[LandmarkKey] = UnionFind(
-        (origin, int(seq)) for origin, record in placed.items() for seq in record.seqs)
+    """Union-find over matches within `radius_m` in a shared frame; every landmark appears exactly once.
+
+    Output order: by each fused landmark's smallest (origin, seq), which is also its first source.
+    """
+    names = sorted(placed)
+    offsets = dict(zip(names, np.cumsum([0] + [placed[n].seqs.size for n in names[:-1]]).tolist()))
+    keys = [(name, int(seq)) for name in names for seq in placed[name].seqs]
+    if not keys:
+        return []
+    positions = np.concatenate([placed[name].global_positions for name in names])
+    frames = [placed[name].frame for name in names for _ in range(placed[name].seqs.size)]
+    sets: UnionFind[int] = UnionFind()
     for match in matches:
         first, second = placed[match.a], placed[match.b]
         if first.frame != second.frame or match.index_a.size == 0:
             continue
-        gaps = np.linalg.norm(first.global_positions[match.index_a]
-                              - second.global_positions[match.index_b], axis=1)
-        for i, j in zip(match.index_a[gaps <= radius_m].tolist(), match.index_b[gaps <= radius_m].tolist()):
-            sets.union((match.a, int(first.seqs[i])), (match.b, int(second.seqs[j])))
-    row_of = {origin: {int(seq): row for row, seq in enumerate(record.seqs)}
-              for origin, record in placed.items()}
-    fused = []
-    for members in sets.groups().values():
-        positions = np.array([placed[o].global_positions[row_of[o][s]] for o, s in members])
-        fused.append(FusedLandmark(placed[members[0][0]].frame, positions.mean(axis=0), tuple(members)))
-    return fused
+        close = np.linalg.norm(first.global_positions[match.index_a]
+                               - second.global_positions[match.index_b], axis=1) <= radius_m
+        for i, j in zip((match.index_a[close] + offsets[match.a]).tolist(),
+                        (match.index_b[close] + offsets[match.b]).tolist()):
+            sets.union(i, j)
+    labels = np.arange(len(keys))
+    for representative, members in sets.groups().items():
+        labels[members] = representative
+    counts = np.bincount(labels, minlength=len(keys))
+    sums = np.stack([np.bincount(labels, weights=positions[:, axis], minlength=len(keys)) for axis in range(3)],
+                    axis=1)
+    means = sums / np.maximum(counts, 1)[:, None]
+    members_of: dict[int, list[int]] = {}
+    for row, label in enumerate(labels.tolist()):
+        members_of.setdefault(label, []).append(row)
+    return [FusedLandmark(frames[label], means[label], tuple(keys[row] for row in rows))
+            for label, rows in members_of.items()]

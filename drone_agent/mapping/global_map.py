@@ -110,6 +110,14 @@ def _rounded(values: np.ndarray, scale: float) -> list[int]:
     return [int(v) for v in np.rint(np.asarray(values, dtype=np.float64).reshape(-1) * scale)]
 
 
+def _rounded_rows(landmarks: list[FusedLandmark]) -> list[list[int]]:
+    """All fused positions rounded to millimetres in one vectorised step."""
+    if not landmarks:
+        return []
+    stacked = np.array([lm.position for lm in landmarks], dtype=np.float64)
+    return np.rint(stacked * MM).astype(np.int64).tolist()  # type: ignore[no-any-return]
+
+
 def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLandmark],
                        pairs: dict[tuple[str, str], PairStats], params: MappingParams) -> bytes:
     """Sorted, rounded (mm, 1e-6) JSON of the result, so float noise cannot split the hash."""
@@ -119,8 +127,8 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
         "frames": [[o, f.root, f.parent, _rounded(f.root_from_origin.rotation, MICRO),
                     _rounded(f.root_from_origin.translation, MM)] for o, f in sorted(frames.items())],
         "edges": [[a, b, s.inliers] for (a, b), s in sorted(pairs.items()) if s.accepted],
-        "landmarks": sorted([lm.frame, [list(src) for src in lm.sources], _rounded(lm.position, MM)]
-                            for lm in landmarks),
+        "landmarks": sorted([lm.frame, [list(src) for src in lm.sources], position]
+                            for lm, position in zip(landmarks, _rounded_rows(landmarks))),
     }
     return json.dumps(document, separators=(",", ":"), sort_keys=True).encode()
 

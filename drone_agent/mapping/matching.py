@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drone_agent.perception.descriptor import normalised
+
 
 @dataclass(frozen=True)
 class Candidates:
@@ -50,3 +52,49 @@ def match_candidates(norm_a: np.ndarray, norm_b: np.ndarray, min_correlation: fl
         keep &= _top_k_mask(scores.T, min(top_k, scores.shape[0])).T
     index_a, index_b = np.nonzero(keep)
     return Candidates(index_a.astype(np.int64), index_b.astype(np.int64), scores[index_a, index_b])
+
+
+class HeldDescriptors:
+    """Many held histograms, kept normalised and bin-major, to correlate one newcomer with all at once.
+
+    Held rows are zero-mean, so Eq. 1 against a query q is (q · h) / |q - mean(q)|: only q's non-zero
+    bins are read, and real ground histograms use about one bin in eight.
+    """
+
+    def __init__(self, length: int = 512, capacity: int = 1024) -> None:
+        if length < 2 or capacity < 1:
+            raise ValueError(f"length must be >= 2 and capacity >= 1, got {length}, {capacity}")
+        self.length = length
+        self._columns = np.zeros((length, capacity), dtype=np.float32)
+        self.count = 0
+
+    def add(self, histograms: np.ndarray) -> None:
+        """Hold more histograms (rows of shape (n, length))."""
+        rows = normalised(_checked(histograms, self.length))
+        needed = self.count + rows.shape[0]
+        if needed > self._columns.shape[1]:
+            grown = np.zeros((self.length, max(needed, 2 * self._columns.shape[1])), dtype=np.float32)
+            grown[:, : self.count] = self._columns[:, : self.count]
+            self._columns = grown
+        self._columns[:, self.count : needed] = rows.T
+        self.count = needed
+
+    def correlate(self, histogram: np.ndarray) -> np.ndarray:
+        """Eq. 1 between one histogram and every held one, in the order they were added: shape (count,)."""
+        query = _checked(histogram, self.length)[0].astype(np.float32)
+        norm = float(np.linalg.norm(query - query.mean()))
+        if norm == 0.0:
+            return np.zeros(self.count, dtype=np.float32)
+        bins = np.flatnonzero(query)
+        return (query[bins] / norm) @ self._columns[bins, : self.count]
+
+    def matches(self, histogram: np.ndarray, min_correlation: float = 0.6) -> np.ndarray:
+        """Indices of held histograms whose correlation with `histogram` reaches min_correlation."""
+        return np.flatnonzero(self.correlate(histogram) >= min_correlation)
+
+
+def _checked(histograms: np.ndarray, length: int) -> np.ndarray:
+    rows = np.atleast_2d(np.asarray(histograms))
+    if rows.ndim != 2 or rows.shape[1] != length or not np.all(np.isfinite(rows)) or np.any(rows < 0):
+        raise ValueError(f"expected non-negative finite histograms of length {length}, got shape {rows.shape}")
+    return rows

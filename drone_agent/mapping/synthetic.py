@@ -23,10 +23,14 @@ class World:
     histograms: np.ndarray
 
 
-def random_histograms(rng: np.random.Generator, count: int) -> np.ndarray:
-    """Peaky uint8 histograms (max bin 255) whose pairwise correlations sit near 0."""
-    raw = rng.gamma(0.3, size=(count, HISTOGRAM_BINS))
-    return np.rint(255.0 * raw / raw.max(axis=1, keepdims=True)).astype(np.uint8)
+def random_histograms(rng: np.random.Generator, count: int, support: int = 64) -> np.ndarray:
+    """Peaky uint8 histograms (max bin 255) on `support` random bins, as sparse as real ground's
+    (the survey's HSV bin histograms use a median 59 of 512 bins); pairwise correlations sit near 0."""
+    raw = rng.gamma(0.5, size=(count, HISTOGRAM_BINS))
+    keep = np.argsort(rng.random((count, HISTOGRAM_BINS)), axis=1)[:, :support]
+    sparse = np.zeros_like(raw)
+    np.put_along_axis(sparse, keep, np.take_along_axis(raw, keep, axis=1), axis=1)
+    return np.rint(255.0 * sparse / sparse.max(axis=1, keepdims=True)).astype(np.uint8)
 
 
 def random_world(rng: np.random.Generator, places: int, extent_m: tuple[float, float]) -> World:
