@@ -26,8 +26,8 @@ def check_swarm_key(key: bytes) -> bytes:
 
 
 def sign(key: bytes, data: bytes) -> bytes:
-    """The 32-byte HMAC-SHA256 of `data` under `key`."""
-    return hmac.new(key, data, hashlib.sha256).digest()
+    """The 32-byte HMAC-SHA256 of `data` under `key` (one-shot C path: no HMAC object per message)."""
+    return hmac.digest(key, data, hashlib.sha256)
 
 
 def verify(key: bytes, data: bytes, mac: bytes) -> bool:

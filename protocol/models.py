@@ -13,7 +13,7 @@ from typing import Annotated, Self
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from protocol.keys import MAX_SEQ, KeyKind, check_id
+from protocol.keys import ID_PATTERN, MAX_SEQ, KeyKind
 
 PROTOCOL_VERSION = 1
 MAX_METRES = 1.0e6
@@ -36,17 +36,15 @@ HISTOGRAM_SCHEMES: dict[str, tuple[int, int]] = {
     "rgb444": (4, 64),
 }
 SCHEME_BY_CODE: dict[int, str] = {code: name for name, (code, _) in HISTOGRAM_SCHEMES.items()}
+ID_REGEX = f"^{ID_PATTERN.pattern}$"  # checked by pydantic-core's regex engine, where $ is the very end
+
+
+_FLOAT32 = struct.Struct("<f")
 
 
 def as_float32(value: float) -> float:
-    """The float32 nearest to `value`, as the wire will carry it."""
-    return float(struct.unpack("<f", struct.pack("<f", value))[0])
-
-
-def _finite_float32(value: float) -> float:
-    rounded = as_float32(value)
-    if not math.isfinite(rounded):
-        raise ValueError("value does not fit a float32")
+    """The float32 nearest to `value`, as the wire will carry it (fields are bounded well inside its range)."""
+    rounded: float = _FLOAT32.unpack(_FLOAT32.pack(value))[0]
     return rounded
 
 
@@ -62,15 +60,15 @@ def _check_hex(text: str) -> str:
     return text
 
 
-Id = Annotated[str, Field(min_length=1, max_length=32), AfterValidator(check_id)]
+Id = Annotated[str, Field(pattern=ID_REGEX)]
 Seq = Annotated[int, Field(ge=0, le=MAX_SEQ)]
 Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
 Seconds = Annotated[float, Field(ge=0.0, le=MAX_SECONDS, allow_inf_nan=False)]
 Metres32 = Annotated[
-    float, Field(ge=-MAX_METRES, le=MAX_METRES, allow_inf_nan=False), AfterValidator(_finite_float32)
+    float, Field(ge=-MAX_METRES, le=MAX_METRES, allow_inf_nan=False), AfterValidator(as_float32)
 ]
-Sigma32 = Annotated[float, Field(ge=0.0, le=MAX_METRES, allow_inf_nan=False), AfterValidator(_finite_float32)]
-Unit32 = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False), AfterValidator(_finite_float32)]
+Sigma32 = Annotated[float, Field(ge=0.0, le=MAX_METRES, allow_inf_nan=False), AfterValidator(as_float32)]
+Unit32 = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False), AfterValidator(as_float32)]
 Metres64 = Annotated[float, Field(ge=-MAX_METRES, le=MAX_METRES, allow_inf_nan=False)]
 Radians = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
 RotationEntry = Annotated[float, Field(ge=-1.0 - 1e-6, le=1.0 + 1e-6, allow_inf_nan=False)]
@@ -79,9 +77,14 @@ Vec3 = tuple[Metres32, Metres32, Metres32]
 
 
 class Frozen(BaseModel):
-    """Base of every message: immutable, no unknown fields, no NaN or infinity anywhere."""
+    """Base of every message: immutable, no unknown fields, no NaN or infinity anywhere.
 
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    Bytes fields go as base64 in pydantic's own JSON, so model_dump_json works on any histogram.
+    """
+
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", allow_inf_nan=False, ser_json_bytes="base64", val_json_bytes="base64"
+    )
 
 
 class MessageKind(IntEnum):

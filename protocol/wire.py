@@ -82,7 +82,8 @@ def _bytes(value: object, length: int | None = None) -> bytes:
 
 
 def _unpack(layout: struct.Struct, value: object) -> tuple[float, ...]:
-    return tuple(float(x) for x in layout.unpack(_bytes(value, layout.size)))
+    floats: tuple[float, ...] = layout.unpack(_bytes(value, layout.size))
+    return floats
 
 
 def _pairs(value: object) -> tuple[tuple[Any, ...], ...]:

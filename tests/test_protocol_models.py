@@ -47,6 +47,7 @@ def test_float32_fields_are_rounded_so_a_model_equals_its_wire_copy() -> None:
         {"origin": "D07"},
         {"origin": ""},
         {"origin": "x" * 33},
+        {"origin": "d07\n"},
         {"seq": -1},
         {"seq": 2**32},
         {"captured_at": math.nan},

@@ -1,0 +1,92 @@
+"""Benchmark: descriptor encode+sign and verify+decode, our msgpack codec against pydantic JSON + HMAC.
+
+Both sides sign with the same HMAC-SHA256 and validate into the same frozen model, in the same run;
+prints messages per second, bytes per message and the ratio. Run: .venv/bin/python tools/bench_protocol.py
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+from protocol.auth import MAC_BYTES, sign, verify
+from protocol.codec import decode, encode
+from protocol.models import LandmarkDescriptor
+
+SWARM = "alpha"
+
+
+def sample_descriptors(count: int, seed: int) -> list[LandmarkDescriptor]:
+    """`count` distinct descriptors with pseudo-random 512-bin histograms (seeded, reproducible)."""
+    rng = __import__("random").Random(seed)
+    return [
+        LandmarkDescriptor(
+            origin=f"d{i % 50:02d}", seq=i, captured_at=1765690000.0 + i * 0.5,
+            position=(rng.uniform(-500, 500), rng.uniform(-500, 500), 0.0), sigma=rng.uniform(0.5, 3.0),
+            scheme="hsv888", histogram=rng.randbytes(512), density=rng.random(), has_image=bool(i % 2),
+        )
+        for i in range(count)
+    ]
+
+
+def json_encode(message: LandmarkDescriptor, key: bytes) -> bytes:
+    """The baseline: pydantic's own JSON, then the same 32-byte HMAC appended."""
+    body = message.model_dump_json().encode()
+    return body + sign(key, body)
+
+
+def json_decode(data: bytes, key: bytes) -> LandmarkDescriptor:
+    """The baseline's inverse: constant-time MAC check, then pydantic's own JSON validation."""
+    body, mac = data[:-MAC_BYTES], data[-MAC_BYTES:]
+    if not verify(key, body, mac):
+        raise ValueError("bad MAC")
+    return LandmarkDescriptor.model_validate_json(body)
+
+
+def rate(action: Callable[[], object], items: int, repeats: int) -> float:
+    """Best-of-`repeats` items per second of `action`, which handles `items` messages per call."""
+    best = min(_timed(action) for _ in range(repeats))
+    return items / best
+
+
+def _timed(action: Callable[[], object]) -> float:
+    start = time.perf_counter()
+    action()
+    return time.perf_counter() - start
+
+
+def main(count: int, repeats: int) -> None:
+    """Measure both codecs on the same descriptors and print the table."""
+    key = os.urandom(32)
+    messages = sample_descriptors(count, seed=1)
+    ours = [encode(m, key, swarm=SWARM) for m in messages]
+    theirs = [json_encode(m, key) for m in messages]
+    assert [decode(d, key, swarm=SWARM) for d in ours] == messages
+    assert [json_decode(d, key) for d in theirs] == messages
+    rows = {
+        "msgpack (ours)": (
+            rate(lambda: [encode(m, key, swarm=SWARM) for m in messages], count, repeats),
+            rate(lambda: [decode(d, key, swarm=SWARM) for d in ours], count, repeats),
+            sum(map(len, ours)) / count,
+        ),
+        "pydantic JSON": (
+            rate(lambda: [json_encode(m, key) for m in messages], count, repeats),
+            rate(lambda: [json_decode(d, key) for d in theirs], count, repeats),
+            sum(map(len, theirs)) / count,
+        ),
+    }
+    print(f"{count} LandmarkDescriptors (hsv888, 512 bins), HMAC-SHA256, best of {repeats}")
+    print(f"{'codec':<16}{'encode+sign msg/s':>20}{'verify+decode msg/s':>22}{'bytes/msg':>12}")
+    for name, (enc, dec, size) in rows.items():
+        print(f"{name:<16}{enc:>20,.0f}{dec:>22,.0f}{size:>12.1f}")
+    (oe, od, os_), (je, jd, js) = rows["msgpack (ours)"], rows["pydantic JSON"]
+    print(f"{'ratio ours/JSON':<16}{oe / je:>19.2f}x{od / jd:>21.2f}x{os_ / js:>11.2f}x")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=2000, help="descriptors per timed pass")
+    parser.add_argument("--repeats", type=int, default=5, help="timed passes; the best one counts")
+    arguments = parser.parse_args()
+    main(arguments.count, arguments.repeats)
