@@ -71,7 +71,11 @@ def main() -> None:
                  for n in range(start, start + 100)]
                 for start in range(0, args.peers, 100)
             ]
-            peer_s = sum(timed(lambda batch=batch: store.add_peers(batch)) for batch in batches)
+            peer_s = 0.0
+            for batch in batches:
+                start = time.perf_counter()
+                store.add_peers(batch)
+                peer_s += time.perf_counter() - start
             vector_ms = timed(store.version_vector) * 1e3
             read_ms = timed(store.all_landmarks) * 1e3
         reopen_ms = timed(lambda: StateStore(store_dir, "d1", "bench").close()) * 1e3
