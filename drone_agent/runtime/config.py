@@ -322,7 +322,7 @@ def coerce_text(dotted: str, raw: str) -> object:
     return value
 
 
-def env_overrides(environ: Mapping[str, str]) -> dict[str, _Override]:
+def _env_overrides(environ: Mapping[str, str]) -> dict[str, _Override]:
     """Settings given as DRONE_AGENT__SECTION__FIELD (sub-tables nest with further '__')."""
     found: dict[str, _Override] = {}
     problems = []
@@ -405,7 +405,7 @@ def load_config(
     """Defaults < TOML file < environment < ``overrides`` (dotted name -> value, e.g. from flags)."""
     tree = read_config_file(path) if path is not None else {}
     origins: dict[str, str] = {}
-    layered = dict(env_overrides(environ or {}))
+    layered = dict(_env_overrides(environ or {}))
     for dotted, value in (overrides or {}).items():
         layered[dotted] = _Override(value, override_source)
     for dotted, override in layered.items():
