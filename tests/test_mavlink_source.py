@@ -217,6 +217,7 @@ def test_fast_replay_of_the_sitl_log_loses_nothing_even_with_a_tiny_queue(mavlin
     sink, source = replay(log, max_pending=8)
     assert [m.get_type() for m in sink.messages] == expected
     assert source.stats.dropped == 0 and max(sink.batch_sizes) <= 8
+    assert source.stats.batches < source.stats.messages / 2  # one wake-up per batch, not per message
     assert sink.states[-1] is LinkState.FINISHED
 
 

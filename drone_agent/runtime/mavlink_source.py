@@ -160,8 +160,11 @@ class _Stop(Exception):
 class MavlinkSource:
     """Runs one MAVLink connection in a thread and hands batches of messages to `on_batch` on the loop.
 
-    `replay_speed` applies to logs only: None replays as fast as the loop consumes (never dropping),
-    1.0 at recorded speed. Live links drop the oldest pending message when `max_pending` is reached.
+    A batch goes to the loop when it holds `batch_size` messages, when its oldest is `batch_s` old,
+    or as soon as the link has nothing more to read: a quiet link adds no latency, a fast one costs
+    one wake-up per batch. `replay_speed` applies to logs only: None replays as fast as the loop
+    consumes (never dropping), 1.0 at recorded speed. Live links drop the oldest pending message
+    when `max_pending` is reached.
     """
 
     def __init__(
@@ -176,6 +179,8 @@ class MavlinkSource:
         replay_speed: float | None = None,
         backoff_s: tuple[float, float] = (0.5, 8.0),
         max_pending: int = 10_000,
+        batch_size: int = 256,
+        batch_s: float = 0.005,
         poll_s: float = 0.05,
         max_replay_gap_s: float = 5.0,
     ) -> None:
@@ -185,8 +190,8 @@ class MavlinkSource:
             raise ValueError(f"backoff_s must be (min, max) with 0 < min <= max, got {backoff_s}")
         if not 0 < silence_s <= reconnect_after_s:
             raise ValueError(f"need 0 < silence_s <= reconnect_after_s, got {silence_s}, {reconnect_after_s}")
-        if max_pending < 1:
-            raise ValueError(f"max_pending must be >= 1, got {max_pending}")
+        if max_pending < 1 or batch_size < 1 or not batch_s >= 0:
+            raise ValueError(f"need max_pending >= 1, batch_size >= 1, batch_s >= 0; got {max_pending}, {batch_size}, {batch_s}")
         self.url = url
         self.is_log = is_log_file(url)
         self.stats = LinkStats()
@@ -205,6 +210,9 @@ class MavlinkSource:
         self._pending: deque[Any] = deque()
         self._lock = threading.Condition()
         self._wake_scheduled = False
+        self._oldest_pending = 0.0
+        self._batch_size = min(batch_size, max_pending)
+        self._batch_s = batch_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"mavlink:{url}", daemon=True)
 
@@ -279,10 +287,11 @@ class MavlinkSource:
             msg = read_record(conn, self.stats)
             self.stats.receive_errors = base_errors + _receive_errors(conn)
             now = time.monotonic()
-            if msg is None and self.is_log:
-                return received
             if msg is None or is_bad(msg):
+                self._wake()  # nothing good to add: hand over what is pending now
                 if self.is_log:
+                    if msg is None:
+                        return received
                     continue
                 silent = now - last_message
                 if silent >= self._reconnect_after_s:
@@ -308,6 +317,7 @@ class MavlinkSource:
         if anchor is not None and new_anchor is not anchor:
             self.stats.timestamp_jumps += 1
         if wait > 0:
+            self._wake()
             self._wait(wait)
         return new_anchor
 
@@ -315,6 +325,7 @@ class MavlinkSource:
         with self._lock:
             if len(self._pending) >= self._max_pending:
                 if self.is_log:  # a replay waits for the loop rather than lose data
+                    self._wake_locked()
                     while len(self._pending) >= self._max_pending and not self._stop.is_set():
                         self._lock.wait(0.1)
                     if self._stop.is_set():
@@ -322,10 +333,20 @@ class MavlinkSource:
                 else:  # in flight the newest data matters most
                     self._pending.popleft()
                     self.stats.dropped += 1
+            if not self._pending:
+                self._oldest_pending = time.monotonic()
             self._pending.append(msg)
-            schedule = not self._wake_scheduled
+            if len(self._pending) >= self._batch_size or time.monotonic() - self._oldest_pending >= self._batch_s:
+                self._wake_locked()
+
+    def _wake(self) -> None:
+        """Hand whatever is pending to the loop now (the reader is about to idle or wait)."""
+        with self._lock:
+            self._wake_locked()
+
+    def _wake_locked(self) -> None:
+        if self._pending and not self._wake_scheduled:
             self._wake_scheduled = True
-        if schedule:
             self._call_soon(self._deliver)
 
     def _set_state(self, state: LinkState) -> None:
