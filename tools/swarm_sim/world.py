@@ -35,7 +35,7 @@ DIKE_COLOUR = (105, 130, 135)
 TREE_COLOURS = [(40, 85, 50), (35, 75, 45), (50, 95, 60)]
 OUTSIDE_COLOUR = (100, 120, 135)
 BAND_ROWS = 1024
-HAZE_COLOUR = (150, 155, 150)
+HAZE_GREY = 152.0
 HAZE = 0.3
 
 
@@ -121,26 +121,39 @@ def _parcel_table(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
 
 
 def _paint_parcels(out: np.ndarray, labels_coarse: np.ndarray, table: dict[str, np.ndarray],
-                   scale: int, mpp: float, light: np.ndarray) -> None:
-    """Fill `out` band by band: parcel colour x crop-row stripes x slow light variation, with dikes on edges."""
+                   scale: int, mpp: float, light_coarse: np.ndarray) -> None:
+    """Fill `out` band by band: parcel colour x crop-row stripes x slow light, dikes on parcel edges.
+
+    Everything per parcel is looked up on the coarse (about 1 m) grid and repeated up to full resolution;
+    only the stripe phase and its sine are computed per pixel.
+    """
     h, w = out.shape[:2]
-    edges = np.zeros(labels_coarse.shape, np.uint8)
-    edges[:-1] |= (labels_coarse[:-1] != labels_coarse[1:]).astype(np.uint8)
-    edges[:, :-1] |= (labels_coarse[:, :-1] != labels_coarse[:, 1:]).astype(np.uint8)
+    edges = np.zeros(labels_coarse.shape, bool)
+    edges[:-1] |= labels_coarse[:-1] != labels_coarse[1:]
+    edges[:, :-1] |= labels_coarse[:, :-1] != labels_coarse[:, 1:]
+    colour = table["colours"][labels_coarse] * light_coarse[..., None]
+    colour[edges] = DIKE_COLOUR
+    coefs = np.stack([table["cos"] * table["freq"], table["sin"] * table["freq"], table["contrast"]],
+                     axis=1)[labels_coarse]
+    coefs[edges, 2] = 0.0
     cols_m = (np.arange(w, dtype=np.float32) + 0.5) * mpp
-    for r0 in range(0, h, BAND_ROWS):
-        r1 = min(h, r0 + BAND_ROWS)
-        coarse_rows = np.arange(r0, r1) // scale
-        coarse_cols = np.arange(w) // scale
-        lab = labels_coarse[coarse_rows[:, None], coarse_cols[None, :]]
+    band_rows = scale * max(1, BAND_ROWS // scale)
+    for r0 in range(0, h, band_rows):
+        r1 = min(h, r0 + band_rows)
+        c0, c1 = r0 // scale, math.ceil(r1 / scale)
+
+        def full(coarse: np.ndarray) -> np.ndarray:
+            up = np.repeat(np.repeat(coarse[c0:c1], scale, axis=0), scale, axis=1)
+            return up[: r1 - r0, :w]
+
+        k = full(coefs)
         rows_m = ((np.arange(r0, r1, dtype=np.float32) + 0.5) * mpp)[:, None]
-        phase = (cols_m[None, :] * table["cos"][lab] + rows_m * table["sin"][lab]) * table["freq"][lab]
-        shade = 1.0 + table["contrast"][lab] * np.sin(phase)
-        shade *= light[r0:r1]
-        band = table["colours"][lab] * shade[..., None]
-        dike = edges[coarse_rows[:, None], coarse_cols[None, :]].astype(bool)
-        band[dike] = DIKE_COLOUR
-        out[r0:r1] = np.clip(band, 0, 255).astype(np.uint8)
+        shade = np.sin(cols_m[None, :] * k[..., 0] + rows_m * k[..., 1])
+        shade *= k[..., 2]
+        shade += 1.0
+        band = full(colour) * shade[..., None]
+        np.clip(band, 0, 255, out=band)
+        out[r0:r1] = band.astype(np.uint8)
 
 
 def _slow_light(rng: np.random.Generator, shape: tuple[int, int], cell_px: int) -> np.ndarray:
@@ -236,7 +249,7 @@ def _render_into(out: np.ndarray, info: WorldInfo) -> None:
     coarse_shape = (math.ceil(info.height_px / scale), math.ceil(info.width_px / scale))
     labels = _parcel_labels(rng, coarse_shape, spacing_px=45.0 / (mpp * scale))
     table = _parcel_table(rng, int(labels.max()) + 1)
-    light = _slow_light(rng, (info.height_px, info.width_px), int(60 / mpp))
+    light = _slow_light(rng, coarse_shape, max(1, int(60 / (mpp * scale))))
     _paint_parcels(out, labels, table, scale, mpp, light)
     area_km2 = info.extent_north_m * info.extent_east_m / 1e6
     _draw_ponds(out, rng, mpp, int(6 * area_km2) + 1)
@@ -252,13 +265,16 @@ def _render_into(out: np.ndarray, info: WorldInfo) -> None:
 
 def _haze_and_grain(out: np.ndarray, rng: np.random.Generator) -> None:
     """Blend toward a grey haze and add sensor-like grain, band by band, as real aerial frames look."""
-    grain = rng.normal(0.0, 4.0, size=(BAND_ROWS, 1031, 3)).astype(np.float32)
-    haze = np.array(HAZE_COLOUR, np.float32)
+    grain = rng.normal(0.0, 4.0, size=(BAND_ROWS, 1031, 3))
+    lift = np.clip(grain, 0, 255).astype(np.uint8)
+    drop = np.clip(-grain, 0, 255).astype(np.uint8)
     for r0 in range(0, out.shape[0], BAND_ROWS):
-        band = out[r0:r0 + BAND_ROWS].astype(np.float32)
-        reps = math.ceil(band.shape[1] / grain.shape[1])
-        noise = np.tile(grain[: band.shape[0]], (1, reps, 1))[:, : band.shape[1]]
-        out[r0:r0 + BAND_ROWS] = np.clip(band * (1 - HAZE) + haze * HAZE + noise, 0, 255).astype(np.uint8)
+        band = out[r0:r0 + BAND_ROWS]
+        rows, width = band.shape[:2]
+        reps = math.ceil(width / grain.shape[1])
+        hazy = cv2.convertScaleAbs(band, alpha=1.0 - HAZE, beta=HAZE_GREY * HAZE)
+        hazy = cv2.add(hazy, np.tile(lift[:rows], (1, reps, 1))[:, :width])
+        band[...] = cv2.subtract(hazy, np.tile(drop[:rows], (1, reps, 1))[:, :width])
 
 
 def write_world(path: Path, info: WorldInfo) -> Path:

@@ -1,0 +1,85 @@
+"""Benchmark the simulated hardware: world generation, nadir rendering and true-pose evaluation, on one core.
+
+Prints ms per rendered frame against a plain 640x480 BGR copy measured in the same run, the cost of one
+true pose (what each telemetry tick pays), and the anonymous memory before/after rendering from the
+memmap (it stays flat: the world is shared page cache, never copied).
+    PYTHONPATH=. .venv/bin/python tools/bench_render.py --agents 50 --frames 300
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.render import Camera, render
+from tools.swarm_sim.routes import assign_routes
+from tools.swarm_sim.world import open_world, world_info_for, write_world
+
+
+def _anon_rss_mib() -> float:
+    """This process's anonymous resident memory (MiB) from /proc, or NaN where /proc is absent."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("RssAnon:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def _per_call_ms(func: Callable[[int], object], repeats: int) -> float:
+    """Mean wall milliseconds of func(i) over i = 0..repeats-1."""
+    start = time.perf_counter()
+    for i in range(repeats):
+        func(i)
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
+    cv2.setNumThreads(1)
+    layout = area_layout(agents)
+    info = world_info_for(layout, seed)
+    with tempfile.TemporaryDirectory(prefix="bench-render-") as tmp:
+        path = Path(tmp) / "world.npy"
+        start = time.perf_counter()
+        write_world(path, info)
+        generation_s = time.perf_counter() - start
+        world, info = open_world(path)
+        print(f"world for {agents} drones: {info.width_px}x{info.height_px} px "
+              f"({info.extent_east_m:.0f} x {info.extent_north_m:.0f} m, {world.nbytes / 2**20:.0f} MiB) "
+              f"generated in {generation_s:.2f} s")
+        camera = Camera.from_hfov(width, height, 70.0)
+        route = assign_routes(layout, seed, duration_s=frames / 10.0 + 10.0)[0]
+        poses = [route.pose_at(i / 10.0) for i in range(frames)]
+        source = np.random.default_rng(seed).integers(0, 256, (height, width, 3), np.uint8)
+        render(world, info, camera, poses[0].position, poses[0].roll, poses[0].pitch, poses[0].yaw)
+        anon_before = _anon_rss_mib()
+        copy_ms = _per_call_ms(lambda i: source.copy(), max(frames, 200))
+        render_ms = _per_call_ms(lambda i: render(world, info, camera, poses[i].position, poses[i].roll,
+                                                  poses[i].pitch, poses[i].yaw), frames)
+        anon_after = _anon_rss_mib()
+        pose_ms = _per_call_ms(lambda i: route.pose_at(i * 0.05), 2000)
+        del world
+    print(f"plain {width}x{height} copy: {copy_ms:.3f} ms/frame (baseline)")
+    print(f"render {width}x{height} at {route.altitude_m:.0f} m: {render_ms:.2f} ms/frame "
+          f"({render_ms / copy_ms:.1f}x the copy, {1e3 / render_ms:.0f} frames/s on one core)")
+    print(f"true pose (route.pose_at): {pose_ms * 1e3:.0f} us/call")
+    print(f"anonymous RSS before/after {frames} renders: {anon_before:.1f} / {anon_after:.1f} MiB")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=4, help="world sized for this many drones")
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    args = parser.parse_args()
+    main(args.agents, args.frames, args.seed, args.width, args.height)
