@@ -32,45 +32,47 @@ def blob_for(origin: str, seq: int) -> bytes:
 
 def test_own_landmarks_persist_and_seq_continues(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        assert store.allocate_seq() == 1
+        assert store.allocate_seq() == 0
         for _ in range(3):
             seq = store.allocate_seq()
             store.add_own(seq, blob_for("d1", seq), b"\xff\xd8jpeg%d" % seq)
     with StateStore(tmp_path, "d1", "s") as store:
-        assert store.allocate_seq() == 4
+        assert store.allocate_seq() == 3
         assert store.own_image(2) == b"\xff\xd8jpeg2"
         assert store.own_image(9) is None
-        assert store.blobs("d1", 1, 10) == [(s, blob_for("d1", s)) for s in (1, 2, 3)]
-        assert store.version_vector() == {"d1": 3}
+        assert store.blobs("d1", 0, 10) == [(s, blob_for("d1", s)) for s in (0, 1, 2)]
+        assert store.version_vector() == {"d1": 2}
 
 
 def test_add_own_refuses_a_seq_out_of_order(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        store.add_own(1, b"a", None)
+        store.add_own(0, b"a", None)
         with pytest.raises(ValueError, match="out of order"):
-            store.add_own(1, b"again", None)
+            store.add_own(0, b"again", None)
         with pytest.raises(ValueError, match="out of order"):
-            store.add_own(3, b"gap", None)
-        with pytest.raises(ValueError):
-            store.add_own(0, b"zero", None)
+            store.add_own(2, b"gap", None)
+        with pytest.raises(ValueError, match="invalid seq"):
+            store.add_own(-1, b"negative", None)
         with pytest.raises(TypeError):
-            store.add_own(2, "not bytes", None)  # type: ignore[arg-type]
-        assert store.blobs("d1", 1, 5) == [(1, b"a")]
+            store.add_own(1, "not bytes", None)  # type: ignore[arg-type]
+        assert store.blobs("d1", 0, 5) == [(0, b"a")]
 
 
 def test_peer_duplicates_are_harmless_and_version_vector_counts_contiguous(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        batch = [HeldLandmark("p2", seq, blob_for("p2", seq)) for seq in (1, 2, 3, 5)]
-        batch += [HeldLandmark("p3", seq, blob_for("p3", seq)) for seq in (2, 3)]
-        batch += [HeldLandmark("p4", seq, blob_for("p4", seq)) for seq in (1, 2, 4, 5, 6)]
+        batch = [HeldLandmark("p2", seq, blob_for("p2", seq)) for seq in (0, 1, 2, 4)]
+        batch += [HeldLandmark("p3", seq, blob_for("p3", seq)) for seq in (1, 2)]
+        batch += [HeldLandmark("p4", seq, blob_for("p4", seq)) for seq in (0, 1, 3, 4, 5)]
         assert store.add_peers(batch) == 11
         assert store.add_peers(batch) == 0
-        assert store.add_peer("p2", 4, blob_for("p2", 4)) is True
-        assert store.add_peer("p2", 4, b"a different body") is False
-        store.add_own(1, blob_for("d1", 1), None)
-        assert store.version_vector() == {"d1": 1, "p2": 5, "p3": 0, "p4": 2}
-        assert store.blobs("p2", 2, 4) == [(s, blob_for("p2", s)) for s in (2, 3, 4)]
-        assert store.blobs("p2", 1, 5, limit=2) == [(1, blob_for("p2", 1)), (2, blob_for("p2", 2))]
+        assert store.add_peer("p2", 3, blob_for("p2", 3)) is True
+        assert store.add_peer("p2", 3, b"a different body") is False
+        store.add_own(0, blob_for("d1", 0), None)
+        assert store.version_vector() == {"d1": 0, "p2": 4, "p4": 1}  # p3 lacks seq 0
+        assert store.blobs("p2", 1, 3) == [(s, blob_for("p2", s)) for s in (1, 2, 3)]
+        assert store.blobs("p2", 0, 5, limit=2) == [(0, blob_for("p2", 0)), (1, blob_for("p2", 1))]
+        with pytest.raises(ValueError, match="invalid seq"):
+            store.add_peer("p2", 2**32, b"x")
         held = store.all_landmarks()
         keys = [(h.origin, h.seq) for h in held]
         assert keys == sorted(keys) and len(keys) == 13
@@ -93,14 +95,14 @@ def test_counters_round_trip(tmp_path: Path) -> None:
 
 def test_other_agent_or_swarm_is_refused(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        store.add_own(1, b"a", None)
+        store.add_own(0, b"a", None)
     with pytest.raises(StateMismatchError, match="agent_id='d1', not 'd2'") as info:
         StateStore(tmp_path, "d2", "s")
     assert str(tmp_path / STATE_FILE_NAME) in str(info.value)
     with pytest.raises(StateMismatchError, match="swarm_id='s'"):
         StateStore(tmp_path, "d1", "other")
     with StateStore(tmp_path, "d1", "s") as store:  # the refusals released the lock
-        assert store.allocate_seq() == 2
+        assert store.allocate_seq() == 1
 
 
 def test_newer_schema_is_refused(tmp_path: Path) -> None:
@@ -132,7 +134,7 @@ def test_foreign_sqlite_database_is_refused(tmp_path: Path) -> None:
 
 def test_corrupted_pages_are_refused(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        store.add_peers([HeldLandmark("p2", s, os.urandom(3000)) for s in range(1, 200)])
+        store.add_peers([HeldLandmark("p2", s, os.urandom(3000)) for s in range(200)])
     path = tmp_path / STATE_FILE_NAME
     data = bytearray(path.read_bytes())
     page_size = int.from_bytes(data[16:18], "big")
@@ -160,14 +162,14 @@ def test_unwritable_state_dir_gives_a_clear_error(tmp_path: Path) -> None:
 def test_concurrent_threads_are_serialised(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
         def write(origin: str) -> None:
-            store.add_peers([HeldLandmark(origin, s, blob_for(origin, s)) for s in range(1, 51)])
+            store.add_peers([HeldLandmark(origin, s, blob_for(origin, s)) for s in range(50)])
 
         threads = [threading.Thread(target=write, args=(f"p{i}",)) for i in range(4)]
         for thread in threads:
             thread.start()
         for thread in threads:
             thread.join()
-        assert store.version_vector() == {f"p{i}": 50 for i in range(4)}
+        assert store.version_vector() == {f"p{i}": 49 for i in range(4)}
 
 
 _CHILD = textwrap.dedent(
@@ -183,7 +185,7 @@ _CHILD = textwrap.dedent(
     for n in range(100000):
         seq = store.allocate_seq()
         store.add_own(seq, blob_for("d1", seq), bytes(2000))
-        store.add_peer("p2", n + 1, blob_for("p2", n + 1))
+        store.add_peer("p2", n, blob_for("p2", n))
         print(seq, flush=True)  # reported only once committed
     """
 )
@@ -191,7 +193,7 @@ _CHILD = textwrap.dedent(
 
 def test_sigkill_mid_stream_loses_nothing_reported(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
-        store.add_own(1, blob_for("d1", 1), None)
+        store.add_own(0, blob_for("d1", 0), None)
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True
     )
@@ -216,10 +218,10 @@ def test_sigkill_mid_stream_loses_nothing_reported(tmp_path: Path) -> None:
     assert child.returncode == -signal.SIGKILL
     assert len(reported) >= 40, "the child did not get going"
     with StateStore(tmp_path, "d1", "s") as store:
-        own = dict(store.blobs("d1", 1, 10**6, limit=10**6))
+        own = dict(store.blobs("d1", 0, 10**6, limit=10**6))
         for seq in reported:
             assert own[seq] == blob_for("d1", seq)
-        assert sorted(own) == list(range(1, len(own) + 1)), "own seqs must stay dense"
-        assert store.allocate_seq() == len(own) + 1 > max(reported)
-        assert store.version_vector()["d1"] == len(own)
-        assert store.version_vector()["p2"] >= len(reported)
+        assert sorted(own) == list(range(len(own))), "own seqs must stay dense"
+        assert store.allocate_seq() == len(own) > max(reported)
+        assert store.version_vector()["d1"] == len(own) - 1
+        assert store.version_vector()["p2"] >= len(reported) - 1

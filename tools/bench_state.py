@@ -67,7 +67,7 @@ def main() -> None:
                 own.append(timed(lambda: store.add_own(store.allocate_seq(), blob, jpeg)))
             own_ms = statistics.median(own) * 1e3
             batches = [
-                [HeldLandmark(f"p{n % 50}", n // 50 + 1, hashlib.sha256(b"%d" % n).digest() * 9)
+                [HeldLandmark(f"p{n % 50}", n // 50, hashlib.sha256(b"%d" % n).digest() * 9)
                  for n in range(start, start + 100)]
                 for start in range(0, args.peers, 100)
             ]

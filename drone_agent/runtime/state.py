@@ -20,13 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
-from protocol.keys import check_id
+from protocol.keys import check_id, check_seq
 
 SCHEMA_VERSION = 1
 STATE_FILE_NAME = "state.sqlite3"
 LOCK_FILE_NAME = "state.lock"
 _APPLICATION_ID = 0x44524F4E  # "DRON": marks the file as ours for `file(1)` and for us
-_MAX_SEQ = 2**63 - 1
+_MAX_COUNTER = 2**63 - 1
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL) WITHOUT ROWID;
@@ -61,11 +61,6 @@ class HeldLandmark:
     origin: str
     seq: int
     blob: bytes
-
-
-def _check_seq(seq: int) -> None:
-    if not isinstance(seq, int) or isinstance(seq, bool) or not 1 <= seq <= _MAX_SEQ:
-        raise ValueError(f"seq must be an int in [1, 2**63-1], got {seq!r}")
 
 
 def _check_blob(blob: bytes, what: str) -> None:
@@ -187,7 +182,7 @@ class StateStore:
 
     def _query_next_seq(self) -> int:
         last = self._db.execute("SELECT MAX(seq) FROM own_landmark").fetchone()[0]
-        return 1 if last is None else int(last) + 1
+        return 0 if last is None else int(last) + 1
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -225,7 +220,7 @@ class StateStore:
 
     def add_own(self, seq: int, blob: bytes, jpeg: bytes | None) -> None:
         """Commit own landmark ``seq`` (its encoded descriptor and frame) durably; publish after."""
-        _check_seq(seq)
+        check_seq(seq)
         _check_blob(blob, "blob")
         if jpeg is not None:
             _check_blob(jpeg, "jpeg")
@@ -240,7 +235,7 @@ class StateStore:
 
     def own_image(self, seq: int) -> bytes | None:
         """The JPEG frame of own landmark ``seq``, or None if unknown or stored without one."""
-        _check_seq(seq)
+        check_seq(seq)
         with self._lock:
             row = self._db.execute("SELECT jpeg FROM own_landmark WHERE seq = ?", (seq,)).fetchone()
         return None if row is None else row[0]
@@ -256,7 +251,7 @@ class StateStore:
         rows = []
         for landmark in landmarks:
             check_id(landmark.origin, "origin")
-            _check_seq(landmark.seq)
+            check_seq(landmark.seq)
             _check_blob(landmark.blob, "blob")
             if landmark.origin == self.agent_id:
                 raise ValueError(f"origin {landmark.origin!r} is this agent: use add_own")
@@ -285,24 +280,27 @@ class StateStore:
         return held
 
     def version_vector(self) -> dict[str, int]:
-        """Highest contiguous seq held from 1 per origin (0 when seq 1 is missing), own included."""
+        """Highest seq per origin such that every seq from 0 up to it is held, own included.
+
+        Origins whose seq 0 is missing are left out, as in the protocol's Digest.
+        """
         with self._lock:
             vector: dict[str, int] = {}
             summary = "SELECT origin, COUNT(*), MIN(seq), MAX(seq) FROM peer_landmark GROUP BY origin"
             for origin, count, lowest, highest in self._db.execute(summary).fetchall():
-                if lowest != 1:
-                    vector[origin] = 0
-                elif count == highest:
+                if lowest != 0:
+                    continue
+                if count == highest + 1:
                     vector[origin] = int(highest)
                 else:
                     vector[origin] = self._end_of_first_run(origin)
             own = self._next_seq - 1
-        if own:
+        if own >= 0:
             vector[self.agent_id] = own
         return dict(sorted(vector.items()))
 
     def _end_of_first_run(self, origin: str) -> int:
-        """The last seq of the run starting at 1 (an index-only search; seq 1 must be held)."""
+        """The last seq of the run starting at 0 (an index-only search; seq 0 must be held)."""
         row = self._db.execute(
             "SELECT MIN(p.seq) FROM peer_landmark AS p WHERE p.origin = ? AND NOT EXISTS "
             "(SELECT 1 FROM peer_landmark AS q WHERE q.origin = p.origin AND q.seq = p.seq + 1)",
@@ -315,8 +313,8 @@ class StateStore:
     ) -> list[tuple[int, bytes]]:
         """(seq, blob) of ``origin`` with first_seq <= seq <= last_seq, ascending, at most ``limit``."""
         check_id(origin, "origin")
-        _check_seq(first_seq)
-        _check_seq(last_seq)
+        check_seq(first_seq)
+        check_seq(last_seq)
         if not isinstance(limit, int) or limit < 1:
             raise ValueError(f"limit must be a positive int, got {limit!r}")
         with self._lock:
@@ -346,7 +344,7 @@ class StateStore:
         for name, value in values.items():
             if not isinstance(name, str) or not name:
                 raise ValueError(f"counter name must be a non-empty str, got {name!r}")
-            if not isinstance(value, int) or isinstance(value, bool) or abs(value) > _MAX_SEQ:
+            if not isinstance(value, int) or isinstance(value, bool) or abs(value) > _MAX_COUNTER:
                 raise ValueError(f"counter {name!r} must be a 64-bit int, got {value!r}")
             rows.append((name, value))
         with self._lock, self._transaction():
