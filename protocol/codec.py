@@ -10,7 +10,7 @@ import hashlib
 from dataclasses import dataclass
 from typing import Any
 
-import msgpack
+import msgpack  # type: ignore[import-untyped]
 
 from protocol.auth import MAC_BYTES, check_swarm_key, sign, verify
 from protocol.errors import ProtocolError, Reason

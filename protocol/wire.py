@@ -86,6 +86,11 @@ def _unpack(layout: struct.Struct, value: object) -> tuple[float, ...]:
     return floats
 
 
+def _vec3(value: object) -> tuple[float, float, float]:
+    x, y, z = _unpack(_VEC3, value)
+    return (x, y, z)
+
+
 def _pairs(value: object) -> tuple[tuple[Any, ...], ...]:
     return tuple(_tuple(item, 2) for item in _tuple(value))
 
@@ -215,14 +220,17 @@ def _status(author: str, body: tuple[Any, ...]) -> Status:
         sources=_unique_dict(
             [(_str(name), SourceHealth(ok=_bool(ok), detail=_str(detail))) for name, ok, detail in source_rows]
         ),
-        map_hash=_str(map_hash), position=None if position is None else _unpack(_VEC3, position),
+        map_hash=_str(map_hash), position=None if position is None else _vec3(position),
     )
 
 
 def _frame_row(row: object) -> tuple[str, FramePose]:
     origin, pose, rotation = _tuple(row, 3)
     x, y, z, yaw = _unpack(_POSE, pose)
-    matrix = None if rotation is None else _unpack(_ROTATION, rotation)
+    if rotation is None:
+        return _str(origin), FramePose(x=x, y=y, z=z, yaw=yaw)
+    r = _unpack(_ROTATION, rotation)
+    matrix = (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8])
     return _str(origin), FramePose(x=x, y=y, z=z, yaw=yaw, rotation=matrix)
 
 

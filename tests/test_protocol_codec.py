@@ -89,7 +89,7 @@ def _reason(data: bytes, key: bytes = KEY, swarm: str = SWARM) -> Reason:
 
 
 def _signed(envelope: object, key: bytes = KEY) -> bytes:
-    body = msgpack.packb(envelope, use_bin_type=True)
+    body: bytes = msgpack.packb(envelope, use_bin_type=True)
     return body + sign(key, body)
 
 

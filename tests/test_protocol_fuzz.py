@@ -40,7 +40,7 @@ def _decode_or_reason(data: bytes, keyexpr: str | None = None) -> Message | Reas
 
 
 def _signed(envelope: object) -> bytes:
-    body = msgpack.packb(envelope, use_bin_type=True)
+    body: bytes = msgpack.packb(envelope, use_bin_type=True)
     return body + sign(KEY, body)
 
 

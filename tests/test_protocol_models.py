@@ -30,7 +30,7 @@ def _descriptor(**changes: Any) -> dict[str, Any]:
 def test_descriptor_is_frozen_and_hashable() -> None:
     descriptor = example_descriptor()
     with pytest.raises(ValidationError):
-        descriptor.seq = 4  # type: ignore[misc]
+        descriptor.seq = 4
     assert len({descriptor, example_descriptor()}) == 1
 
 
