@@ -104,21 +104,25 @@ else
     mv "$tmp" "$CONFIG"
 fi
 
-# 4. The swarm key: 32 random bytes, readable by the agent's group only. Copy the same file to
-#    every drone of the swarm; an existing key is never overwritten.
+# 4. The swarm key: 32 random bytes. Copy the same file to every drone of the swarm; an existing
+#    key is never overwritten. Mode 0600 owned by the service user, because protocol/auth.py refuses
+#    a key any group can read; the unit's ProtectSystem=strict keeps /etc read-only to the agent.
 if [[ -e "$KEY" ]]; then
     say "keeping existing $KEY"
-    [[ "$(stat -c %a "$KEY")" == *[1-7] ]] && say "warning: $KEY is readable by others: chmod 0640 it"
+    if [[ "$(stat -c %a "$KEY")" != *00 ]]; then
+        say "warning: $KEY is readable by group or others and the agent will refuse it: chmod 600 it"
+    fi
 elif [[ $DRY_RUN == 1 ]]; then
-    say "would write 32 random bytes to $KEY (mode 0640)"
+    say "would write 32 random bytes to $KEY (mode 0600)"
 else
     tmp="$(mktemp "$ETC_DIR/.swarm.key.XXXXXX")"
     head -c 32 /dev/urandom > "$tmp"
-    chmod 0640 "$tmp"
+    chmod 0600 "$tmp"
     mv "$tmp" "$KEY"
 fi
 if [[ -z "$PREFIX" ]]; then
-    run chgrp "$USER_NAME" "$CONFIG" "$KEY"
+    run chgrp "$USER_NAME" "$CONFIG"
+    run chown "$USER_NAME:$USER_NAME" "$KEY"
 fi
 
 # 5. Enable (and optionally start) the unit.

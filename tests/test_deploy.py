@@ -120,7 +120,7 @@ def test_dry_run_into_a_prefix_plans_every_step_and_changes_nothing(tmp_path: Pa
     assert f"{venv}/bin/python -m pip install" in out and str(DEPLOY.parent) in out
     assert f"{prefix}/etc/systemd/system/drone-agent.service" in out
     assert f'{prefix}/etc/drone-agent/agent.toml from deploy/agent.toml with id = "d7"' in out
-    assert f"32 random bytes to {prefix}/etc/drone-agent/swarm.key (mode 0640)" in out
+    assert f"32 random bytes to {prefix}/etc/drone-agent/swarm.key (mode 0600)" in out
     assert f"systemctl --root={prefix} enable drone-agent.service" in out
     assert EXEC_PATH == f"{venv}/bin/drone-agent".removeprefix(str(prefix))
     assert not prefix.exists()
@@ -132,7 +132,7 @@ def test_dry_run_on_the_system_plans_the_user_and_touches_nothing(tmp_path: Path
     has_user = subprocess.run(["id", "-u", "drone-agent"], capture_output=True).returncode == 0
     assert ("user drone-agent exists" in result.stdout) == has_user
     assert ("useradd --system" in result.stdout) == (not has_user)
-    assert "chgrp drone-agent" in result.stdout
+    assert "chgrp drone-agent" in result.stdout and "chown drone-agent:drone-agent" in result.stdout
 
 
 @pytest.mark.parametrize(
