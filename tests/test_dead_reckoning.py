@@ -6,10 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.dead_reckoning import GRAVITY_NED, DeadReckoning, integrate_step
 from drone_agent.navigation.rotation import body_to_ned
+from drone_agent.navigation.simstate import north_east, simstate_latlon
 from drone_agent.runtime.mavlink_source import iter_messages, mavutil
 
 MAV = mavutil.mavlink
@@ -124,20 +127,58 @@ def test_locks_onto_one_imu_when_two_are_streamed() -> None:
 
 
 def test_raw_imu_drift_on_the_sitl_log_is_reported(mavlink_dir: Path) -> None:
-    """The paper's estimator on a real stream (4 Hz RAW_IMU, milli-g steps): its drift, printed."""
+    """The paper's estimator on a real stream (4 Hz RAW_IMU, milli-g steps): its drift, printed.
+
+    Started from the autopilot's first position and velocity; drift is measured against the autopilot
+    (3-D) and against SIMSTATE, the simulator's truth (horizontal only: SIMSTATE has no altitude).
+    """
     messages = list(iter_messages(str(mavlink_dir / "sitl-vtol.tlog")))
     start = next(m for m in messages if m.get_type() == "LOCAL_POSITION_NED")
     dr = DeadReckoning(sensor="RAW_IMU[0]", position=(start.x, start.y, start.z), velocity=(start.vx, start.vy, start.vz))
     autopilot = AutopilotEstimator()
     reference = None
-    drift: list[tuple[float, float]] = []
+    truth_origin: tuple[float, float] | None = None
+    truth = offset = None
+    drift: list[tuple[float, float, float]] = []
     for msg in messages:
+        if msg.get_type() == "SIMSTATE":
+            latlon = simstate_latlon(msg)
+            truth_origin = truth_origin or latlon
+            truth = np.array(north_east(*latlon, truth_origin))
         reference = autopilot.update(msg) or reference
         pose = dr.update(msg)
-        if pose is not None and reference is not None and reference.frame == 0:
-            drift.append((pose.time - start.time_boot_ms / 1000, float(np.linalg.norm(pose.position - reference.position))))
-    report = {f"{s}s": next(d for t, d in drift if t >= s) for s in (5, 10, 30, 60, 120)}
-    print(f"\nRAW_IMU dead-reckoning drift vs LOCAL_POSITION_NED (m): {report}; "
+        if pose is None or reference is None or reference.frame != 0 or truth is None:
+            continue
+        if offset is None:
+            offset = pose.position[:2] - truth
+        drift.append((pose.time - start.time_boot_ms / 1000,
+                      float(np.linalg.norm(pose.position - reference.position)),
+                      float(np.linalg.norm(pose.position[:2] - truth - offset))))
+    report = {s: next((round(a), round(t)) for at, a, t in drift if at >= s) for s in (5, 10, 30, 60, 120)}
+    print(f"\nRAW_IMU dead reckoning, drift in m (vs autopilot 3-D, vs SIMSTATE horizontal) after s: {report}; "
           f"samples used {dr.samples_used}, skipped {dict(dr.skipped)}")
     assert dr.samples_used > 700
-    assert all(math.isfinite(d) for _, d in drift)
+    assert len(drift) > 600 and all(math.isfinite(a) and math.isfinite(t) for _, a, t in drift)
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["att", "imu", "pos"]), st.integers(0, 2**31), st.lists(any_float, min_size=6, max_size=6)), max_size=30))
+def test_any_field_values_are_counted_or_used_never_raised(stream: list[tuple[str, int, list[float]]]) -> None:
+    """Hostile numbers in valid messages: each estimator either uses them or counts a skip."""
+    dr, autopilot = DeadReckoning(), AutopilotEstimator()
+    for kind, t, v in stream:
+        if kind == "att":
+            msg = MAV.MAVLink_attitude_message(t, v[0], v[1], v[2], 0, 0, 0)
+        elif kind == "imu":
+            msg = MAV.MAVLink_highres_imu_message(t, v[0], v[1], v[2], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 7)
+        else:
+            msg = MAV.MAVLink_local_position_ned_message(t, *v)
+        for estimator in (dr, autopilot):
+            pose = estimator.update(msg)
+            if pose is not None:
+                assert all(math.isfinite(x) for x in (pose.time, pose.north, pose.east, pose.down, pose.yaw))
+    imu_messages = sum(1 for kind, _, _ in stream if kind == "imu")
+    assert dr.samples_used <= imu_messages <= dr.samples_used + sum(dr.skipped.values())  # used or counted

@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.dead_reckoning import DeadReckoning
@@ -345,3 +347,15 @@ def test_unknown_message_ids_are_dropped_because_their_crc_cannot_be_checked(tmp
     log = write_tlog(tmp_path / "unknown.tlog", [(1.0, unknown), (1.1, good)])
     assert [m.get_type() for m in iter_messages(str(log), stats)] == ["ATTITUDE"]
     assert (stats.unknown, stats.messages, stats.bad_data) == (1, 1, 0)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=4000), seed_packets=st.integers(0, 20))
+def test_fuzzed_logs_never_crash_the_reader_or_the_estimators(tmp_path: Path, data: bytes, seed_packets: int) -> None:
+    """Random bytes, optionally spliced between valid records, go through reader and both estimators."""
+    packer = Packer()
+    good = b"".join(struct.pack(">Q", 10**6 + k) + packer.pack(m) for k in range(seed_packets) for m in telemetry(k))
+    head = good[: len(good) // 2]
+    before_noise = run_estimators(write_bytes(tmp_path / "head.tlog", head))[0].messages
+    stats, *_ = run_estimators(write_bytes(tmp_path / "fuzz.tlog", head + data + good[len(head):]))
+    assert stats.messages >= before_noise  # noise never takes back what was read before it

@@ -67,7 +67,7 @@ def ground_point(pose: Pose, pixel: tuple[float, float], camera: CameraIntrinsic
 
     None when the camera is at or below the ground (down >= 0) or the ray points level or upward.
     """
-    if not all(math.isfinite(value) for value in (*pixel, pose.north, pose.east, pose.down)):
+    if not all(math.isfinite(v) for v in (*pixel, pose.north, pose.east, pose.down, pose.roll, pose.pitch, pose.yaw)):
         raise ValueError(f"ground_point needs finite inputs, got pixel={pixel}, pose={pose}")
     if pose.down >= 0:
         return None
