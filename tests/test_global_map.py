@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ def frame_error(found: RigidTransform, truth: RigidTransform, probe: np.ndarray)
             float(np.max(np.linalg.norm(found.apply(probe) - truth.apply(probe), axis=1))))
 
 
-def strip_scene(seed: int, windows: list[tuple[float, float]], noise_m: float = 0.0,
+def strip_scene(seed: int, windows: Sequence[tuple[float, float]], noise_m: float = 0.0,
                 wrong: float = 0.3) -> tuple[World, dict[str, RigidTransform], list[MapLandmark]]:
     """Origins o0, o1, ... each seeing every place whose north coordinate lies in its window."""
     rng = np.random.default_rng(seed)

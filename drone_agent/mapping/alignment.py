@@ -75,13 +75,13 @@ def spread_batch(model: Model, points: np.ndarray) -> np.ndarray:
     centred, _ = _centred(points)
     k = points.shape[-2]
     if model is Model.YAW4:
-        return np.sqrt(np.mean(np.sum(centred[..., :2] ** 2, axis=-1), axis=-1))
+        return np.asarray(np.sqrt(np.mean(np.sum(centred[..., :2] ** 2, axis=-1), axis=-1)))
     singular = np.linalg.svd(centred, compute_uv=False)
-    return singular[..., 1] / np.sqrt(k)
+    return np.asarray(singular[..., 1] / np.sqrt(k))
 
 
 def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
                     b: np.ndarray) -> np.ndarray:
     """Distances |R·a + T - b| for h hypotheses against n matches: shape (h, n)."""
     offset = (a @ np.swapaxes(rotation, -1, -2)) + (translation[:, None, :] - b[None, :, :])
-    return np.sqrt(np.sum(offset * offset, axis=-1))
+    return np.asarray(np.sqrt(np.sum(offset * offset, axis=-1)))

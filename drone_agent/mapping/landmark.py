@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 HISTOGRAM_BINS = 512
+MAX_ABS_POSITION_M = 1.0e7  # beyond any flight; keeps every fit and residual finite
 _ORIGIN_ID = re.compile(r"^[a-z0-9_-]{1,64}$")
 
 
@@ -27,6 +28,8 @@ class MapLandmark:
         position = np.array(self.position, dtype=np.float64).reshape(-1)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             raise ValueError(f"position must be 3 finite numbers, got {self.position!r}")
+        if np.any(np.abs(position) > MAX_ABS_POSITION_M):
+            raise ValueError(f"position must lie within {MAX_ABS_POSITION_M:g} m of the origin, got {position}")
         histogram = np.asarray(self.histogram)
         if histogram.shape != (HISTOGRAM_BINS,) or histogram.dtype != np.uint8:
             raise ValueError(f"histogram must be uint8 of shape ({HISTOGRAM_BINS},), got "

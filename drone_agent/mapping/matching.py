@@ -86,7 +86,7 @@ class HeldDescriptors:
         if norm == 0.0:
             return np.zeros(self.count, dtype=np.float32)
         bins = np.flatnonzero(query)
-        return (query[bins] / norm) @ self._columns[bins, : self.count]
+        return np.asarray((query[bins] / norm) @ self._columns[bins, : self.count])
 
     def matches(self, histogram: np.ndarray, min_correlation: float = 0.6) -> np.ndarray:
         """Indices of held histograms whose correlation with `histogram` reaches min_correlation."""

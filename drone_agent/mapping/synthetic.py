@@ -30,7 +30,7 @@ def random_histograms(rng: np.random.Generator, count: int, support: int = 64) -
     keep = np.argsort(rng.random((count, HISTOGRAM_BINS)), axis=1)[:, :support]
     sparse = np.zeros_like(raw)
     np.put_along_axis(sparse, keep, np.take_along_axis(raw, keep, axis=1), axis=1)
-    return np.rint(255.0 * sparse / sparse.max(axis=1, keepdims=True)).astype(np.uint8)
+    return np.asarray(np.rint(255.0 * sparse / sparse.max(axis=1, keepdims=True)).astype(np.uint8))
 
 
 def random_world(rng: np.random.Generator, places: int, extent_m: tuple[float, float]) -> World:
@@ -62,7 +62,7 @@ def derangement(rng: np.random.Generator, count: int) -> np.ndarray:
     return mapping
 
 
-def observe(world: World, origin: str, place_ids: Sequence[int], origin_from_world: RigidTransform,
+def observe(world: World, origin: str, place_ids: Sequence[int] | np.ndarray, origin_from_world: RigidTransform,
             rng: np.random.Generator, position_noise_m: float = 0.0, wrong_fraction: float = 0.0,
             histogram_noise: float = 8.0, first_seq: int = 0) -> list[MapLandmark]:
     """Landmarks of `origin` for the given places; `wrong_fraction` of them swap histograms among themselves."""

@@ -48,7 +48,7 @@ class RigidTransform:
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Transform (n, 3) points (or one (3,) point)."""
         pts = np.asarray(points, dtype=np.float64)
-        return pts @ self.rotation.T + self.translation
+        return np.asarray(pts @ self.rotation.T + self.translation)
 
     def compose(self, first: RigidTransform) -> RigidTransform:
         """self ∘ first: apply `first`, then self."""
