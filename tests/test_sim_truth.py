@@ -8,8 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
+from tools.swarm_sim.fleet import fleet_truth, plan_fleet
 from tools.swarm_sim.frames import StartFrame
 from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.render import Camera, project_ground
 from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
 from tools.swarm_sim.routes import assign_routes
 from tools.swarm_sim.truth import (Frame2D, RunTruth, frame_errors, frame_to_world, landmark_rms,
@@ -151,3 +153,24 @@ def test_map_png_is_a_valid_non_blank_image_of_the_expected_size(tmp_path: Path)
     assert np.mean(np.any(image != empty, axis=2)) > 0.01, "layers must show over the background"
     with pytest.raises(OSError):
         write_map_png(tmp_path / "missing-dir" / "map.png", world, info, layers, max_side_px=400)
+
+
+def test_fleet_plan_is_the_same_in_every_process_and_gives_landmark_truth() -> None:
+    plans = plan_fleet(6, seed=21, duration_s=90.0)
+    again = plan_fleet(6, seed=21, duration_s=90.0)
+    assert [p.name for p in plans] == sorted(p.name for p in plans) == [f"d00{i}" for i in range(6)]
+    for a, b in zip(plans, again):
+        assert a.start == b.start and np.array_equal(a.model.drift.offsets, b.model.drift.offsets)
+        assert np.array_equal(a.model.accel_bias, b.model.accel_bias)
+    assert len({p.start.yaw_rad for p in plans}) == 6
+    truth = fleet_truth(plans)
+    assert set(truth.starts) == {p.name for p in plans}
+    camera = Camera.from_hfov()
+    plan = plans[2]
+    pose = plan.route.pose_at(40.0)
+    ground = plan.true_ground_point(40.0, camera, (100.0, 350.0))
+    assert np.allclose(project_ground(camera, pose.position, pose.roll, pose.pitch, pose.yaw, ground),
+                       [100.0, 350.0])
+    assert np.linalg.norm(ground - pose.position[:2]) < pose.position[2] * -2
+    with pytest.raises(ValueError):
+        plan_fleet(3, seed=1, duration_s=10.0, layout=area_layout(4))

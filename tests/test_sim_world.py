@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from tools.swarm_sim.camera import SimCamera
 from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, pixel_to_ground, project_ground, render
@@ -254,3 +256,27 @@ def test_lawnmower_strips_reach_both_edges_of_the_area() -> None:
     points = lawnmower_waypoints(area, spacing_m=70.0, along_north=True)
     assert points[:, 1].min() == area.east_min and points[:, 1].max() == area.east_max
     assert len(points) == 2 * 4
+
+
+# --- the drone process's camera --------------------------------------------------------------------
+
+def test_sim_camera_paces_frames_on_its_clock_and_renders_the_route(world_file: Path) -> None:
+    ticks = iter(np.arange(0.0, 100.0, 0.02) + 1000.0)
+    route = assign_routes(area_layout(4), seed=11, duration_s=60.0)[0]
+    cam = SimCamera(world_file, route, Camera.from_hfov(160, 120), clock=lambda: float(next(ticks)),
+                    boot_time=990.0)
+    assert isinstance(cam.world, np.memmap) and not cam.world.flags.writeable
+    stop = threading.Event()
+    shots = []
+    for image, t in cam.frames(fps=10.0, stop=stop):
+        shots.append((image, t))
+        if len(shots) == 5:
+            stop.set()
+    lateness = np.array([t for _, t in shots]) - (1000.0 + 0.1 * np.arange(5))  # due: first clock read + k/fps
+    assert np.all(lateness >= -1e-9) and np.all(lateness < 0.1), lateness
+    for image, t in shots:
+        assert image.shape == (120, 160, 3)
+        assert np.array_equal(image, cam.frame_at(t - 990.0))
+    assert not np.array_equal(shots[0][0], shots[-1][0]), "the drone moves between frames"
+    with pytest.raises(ValueError):
+        next(cam.frames(fps=0.0, stop=stop))
