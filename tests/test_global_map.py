@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from collections.abc import Sequence
 
 import numpy as np
@@ -152,3 +155,30 @@ def test_empty_and_single_origin_sets_build() -> None:
     solo = build_global_map(landmarks)
     assert solo.frames["o0"].root == "o0" and solo.pairs == {}
     assert len(solo.landmarks) == len(landmarks) and all(len(lm.sources) == 1 for lm in solo.landmarks)
+
+
+DIGEST_SCRIPT = """
+import sys
+import numpy as np
+from drone_agent.mapping import build_global_map
+from drone_agent.mapping.synthetic import observe, random_pose, random_world
+rng = np.random.default_rng(21)
+world = random_world(rng, 200, (600.0, 250.0))
+landmarks = []
+for k, low in enumerate((0.0, 200.0, 350.0)):
+    seen = np.nonzero((world.positions[:, 0] >= low) & (world.positions[:, 0] < low + 250.0))[0]
+    landmarks += observe(world, f"d{k}", seen, random_pose(rng, 300.0), rng, 0.5, 0.3)
+order = np.random.default_rng(int(sys.argv[1])).permutation(len(landmarks))
+print(build_global_map([landmarks[i] for i in order]).digest)
+"""
+
+
+def test_two_processes_with_different_hash_seeds_and_blas_threads_agree() -> None:
+    """Two drones are two processes: salted str hashes and BLAS threading must not reach the digest."""
+    digests = set()
+    for seed, threads in (("1", "1"), ("2", "2")):
+        env = {**os.environ, "PYTHONHASHSEED": seed, "OPENBLAS_NUM_THREADS": threads}
+        done = subprocess.run([sys.executable, "-c", DIGEST_SCRIPT, seed], env=env, capture_output=True,
+                              text=True, timeout=120, check=True)
+        digests.add(done.stdout.strip())
+    assert len(digests) == 1 and len(digests.pop()) == 16
