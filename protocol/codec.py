@@ -31,9 +31,9 @@ from protocol.wire import decode_body, encode_body
 
 MAX_BYTES: dict[MessageKind, int] = {
     MessageKind.DESCRIPTOR: 1024,
-    MessageKind.DIGEST: 64 * 1024,
+    MessageKind.DIGEST: 256 * 1024,
     MessageKind.SYNC_REQUEST: 4 * 1024,
-    MessageKind.STATUS: 128 * 1024,
+    MessageKind.STATUS: 256 * 1024,
     MessageKind.GLOBAL_MAP: 4 * 1024 * 1024,
     MessageKind.IMAGE: MAX_IMAGE_BYTES + 1024,
 }

@@ -18,7 +18,7 @@ from protocol.keys import ID_PATTERN, MAX_SEQ, KeyKind
 PROTOCOL_VERSION = 1
 MAX_METRES = 1.0e6
 MAX_SECONDS = 1.0e11
-MAX_ORIGINS = 1024
+MAX_ORIGINS = 4096  # as many as the gossip core keeps in a version vector
 MAX_PEERS = 1024
 MAX_SYNC_RANGES = 64
 MAX_FUSED_LANDMARKS = 65536
@@ -189,7 +189,7 @@ class Status(Frozen):
     consensus_origin: Id | None
     aligned_origins: Annotated[tuple[Id, ...], Field(max_length=MAX_ORIGINS)]
     traffic: dict[KeyKind, Traffic]
-    rejected: dict[Annotated[str, Field(min_length=1, max_length=32)], Count]
+    rejected: Annotated[dict[Annotated[str, Field(min_length=1, max_length=32)], Count], Field(max_length=64)]
     sources: Annotated[dict[Id, SourceHealth], Field(max_length=16)]
     map_hash: MapHash
     position: Vec3 | None

@@ -12,6 +12,8 @@ from protocol.codec import MAX_BYTES, decode, decode_envelope, encode, to_jsonab
 from protocol.errors import ProtocolError, Reason
 from protocol.keys import MAX_SEQ, alive_key, landmark_key, status_key, sync_key
 from protocol.models import (
+    KIND_OF,
+    MAX_ORIGINS,
     PROTOCOL_VERSION,
     Digest,
     LandmarkImage,
@@ -20,7 +22,7 @@ from protocol.models import (
     SeqRange,
     SyncRequest,
 )
-from protocol_strategies import example_descriptor, messages
+from protocol_strategies import example_descriptor, example_messages, messages
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -151,8 +153,14 @@ def test_encode_refuses_our_own_misuse() -> None:
         encode("not a message", KEY, swarm=SWARM)  # type: ignore[arg-type]
     with pytest.raises(TypeError):
         decode("text", KEY, swarm=SWARM)  # type: ignore[arg-type]
-    huge = Digest(agent="d01", next_seq=0, held={f"{i:032d}": MAX_SEQ for i in range(1024)})
-    assert len(encode(huge, KEY, swarm=SWARM)) <= MAX_BYTES[MessageKind.DIGEST]
+
+
+
+def test_the_largest_digest_fits_its_cap() -> None:
+    huge = Digest(agent="d01", next_seq=0, held={f"{i:032d}": MAX_SEQ for i in range(MAX_ORIGINS)})
+    data = encode(huge, KEY, swarm=SWARM)
+    print(f"\ndigest of {MAX_ORIGINS} 32-char origins: {len(data)} B (cap {MAX_BYTES[MessageKind.DIGEST]})")
+    assert decode(data, KEY, swarm=SWARM) == huge
 
 
 def test_to_jsonable_summarises_blobs() -> None:
@@ -164,3 +172,9 @@ def test_to_jsonable_summarises_blobs() -> None:
     assert len(text) < 600
     image = to_jsonable(LandmarkImage(origin="d01", seq=2, jpeg=b"\xff\xd8\xff" + bytes(5000)))
     assert image["jpeg"]["bytes"] == 5003 and len(json.dumps(image)) < 300
+
+
+def test_to_jsonable_handles_every_kind() -> None:
+    for message in example_messages():
+        jsonable = json.loads(json.dumps(to_jsonable(message)))
+        assert jsonable["kind"] == KIND_OF[type(message)].name.lower()

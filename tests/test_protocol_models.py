@@ -8,6 +8,7 @@ import pytest
 from pydantic import ValidationError
 
 from protocol.models import (
+    MAX_ORIGINS,
     Digest,
     FramePose,
     FusedLandmark,
@@ -84,7 +85,7 @@ def test_digest_bounds() -> None:
     with pytest.raises(ValidationError):
         Digest(agent="d01", next_seq=0, held={"d02": -1})
     with pytest.raises(ValidationError):
-        Digest(agent="d01", next_seq=0, held={f"o{i}": 0 for i in range(1025)})
+        Digest(agent="d01", next_seq=0, held={f"o{i}": 0 for i in range(MAX_ORIGINS + 1)})
 
 
 def test_sync_ranges_are_ordered_and_bounded() -> None:
