@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,21 +21,23 @@ MAV = mavutil.mavlink
 RATE_HZ = 100
 
 
-def attitude(t: float, roll: float, pitch: float, yaw: float) -> MAV.MAVLink_attitude_message:
+def attitude(t: float, roll: float, pitch: float, yaw: float) -> Any:
     return MAV.MAVLink_attitude_message(round(t * 1000), roll, pitch, yaw, 0.0, 0.0, 0.0)
 
 
-def highres(t: float, accel_frd: np.ndarray) -> MAV.MAVLink_highres_imu_message:
+def highres(t: float, accel_frd: np.ndarray) -> Any:
     x, y, z = (float(v) for v in accel_frd)
     return MAV.MAVLink_highres_imu_message(round(t * 1e6), x, y, z, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x1FFF)
 
 
 def specific_force(accel_ned: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
     """What an ideal FRD accelerometer reads for a true NED acceleration (gravity included)."""
-    return body_to_ned(roll, pitch, yaw).T @ (np.asarray(accel_ned, dtype=float) - GRAVITY_NED)
+    force: np.ndarray = body_to_ned(roll, pitch, yaw).T @ (np.asarray(accel_ned, dtype=float) - GRAVITY_NED)
+    return force
 
 
-def fly(dr: DeadReckoning, accel_at, duration: float, angles=(0.0, 0.0, 0.0)) -> None:
+def fly(dr: DeadReckoning, accel_at: Callable[[float], np.ndarray], duration: float,
+        angles: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
     """Feed ATTITUDE then IMU samples at RATE_HZ for `duration` s of a true NED acceleration a(t)."""
     dr.update(attitude(0.0, *angles))
     for k in range(round(duration * RATE_HZ) + 1):

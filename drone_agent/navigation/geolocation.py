@@ -59,7 +59,8 @@ def pixel_ray_ned(pose: Pose, pixel: tuple[float, float], camera: CameraIntrinsi
     u, v = pixel
     ray_body = np.array([-(v - camera.cy) / camera.fy, (u - camera.cx) / camera.fx, 1.0])
     ray_ned = body_to_ned(pose.roll, pose.pitch, pose.yaw) @ ray_body
-    return ray_ned / np.linalg.norm(ray_ned)
+    unit: np.ndarray = ray_ned / float(np.linalg.norm(ray_ned))
+    return unit
 
 
 def ground_point(pose: Pose, pixel: tuple[float, float], camera: CameraIntrinsics) -> np.ndarray | None:

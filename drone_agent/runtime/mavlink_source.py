@@ -27,6 +27,10 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported ear
     os.environ["MAVLINK20"] = "1"
     mavutil.set_dialect(mavutil.current_dialect)
 
+__all__ = [
+    "LinkState", "LinkStats", "MavlinkSource", "is_bad", "is_log_file", "iter_messages",
+    "mavutil", "open_connection", "read_record", "replay_wait",
+]
 log = logging.getLogger(__name__)
 
 LOG_SUFFIXES = (".tlog", ".mavlink", ".raw")
