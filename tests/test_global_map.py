@@ -12,6 +12,7 @@ import pytest
 
 from drone_agent.mapping.global_map import GlobalMap, GlobalMapBuilder, build_global_map
 from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.synthetic import World, observe, random_pose, random_world
 from drone_agent.mapping.transform import RigidTransform
 
@@ -182,3 +183,14 @@ def test_two_processes_with_different_hash_seeds_and_blas_threads_agree() -> Non
                               text=True, timeout=120, check=True)
         digests.add(done.stdout.strip())
     assert len(digests) == 1 and len(digests.pop()) == 16
+
+
+def test_an_origin_over_the_cap_only_contributes_its_lowest_seqs() -> None:
+    _, _, landmarks = strip_scene(17, [(0, 400), (300, 700)])
+    params = MappingParams(max_landmarks_per_origin=30)
+    builder = GlobalMapBuilder(params)
+    builder.add(landmarks)
+    capped = builder.build()
+    kept = [lm for lm in landmarks if lm.seq < 30]
+    assert builder.over_cap["o0"] == sum(lm.origin == "o0" for lm in landmarks) - 30
+    assert capped.canonical == build_global_map(kept, params).canonical

@@ -38,8 +38,9 @@ class OriginSet:
     fingerprint: bytes
 
     @classmethod
-    def of(cls, origin: str, landmarks: Iterable[MapLandmark]) -> OriginSet:
-        ordered = sorted(landmarks, key=lambda lm: lm.seq)
+    def of(cls, origin: str, landmarks: Iterable[MapLandmark], limit: int | None = None) -> OriginSet:
+        """The origin's landmarks by seq; only the `limit` lowest seqs when given."""
+        ordered = sorted(landmarks, key=lambda lm: lm.seq)[:limit]
         seqs = np.array([lm.seq for lm in ordered], dtype=np.int64)
         positions = np.array([lm.position for lm in ordered], dtype=np.float64).reshape(-1, 3)
         histograms = np.array([lm.histogram for lm in ordered], dtype=np.uint8).reshape(-1, 512)
@@ -146,6 +147,7 @@ class GlobalMapBuilder:
         self.duplicates = 0
         self.conflicts = 0
         self.pairs_recomputed = 0
+        self.over_cap: dict[str, int] = {}
 
     def add(self, landmarks: Iterable[MapLandmark]) -> int:
         """Take landmarks in any order; returns how many were new. Repeats are counted and ignored.
@@ -177,7 +179,9 @@ class GlobalMapBuilder:
         if self._built is not None and not self._dirty:
             return self._built
         for origin in sorted(self._dirty):
-            self._origin_sets[origin] = OriginSet.of(origin, self._landmarks[origin].values())
+            held = self._landmarks[origin]
+            self.over_cap[origin] = max(0, len(held) - self.params.max_landmarks_per_origin)
+            self._origin_sets[origin] = OriginSet.of(origin, held.values(), self.params.max_landmarks_per_origin)
         self._dirty.clear()
         self.pairs_recomputed = 0
         names = sorted(self._origin_sets)

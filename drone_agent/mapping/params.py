@@ -13,6 +13,7 @@ class MappingParams:
 
     max_false_alarms bounds how many transforms as well supported as the one found chance alone would
     yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
+    max_landmarks_per_origin caps what one (possibly hostile) origin can cost: its lowest seqs are used.
     """
 
     model: Model = Model.YAW4
@@ -26,12 +27,13 @@ class MappingParams:
     min_spread_m: float = 1.0
     fusion_radius_m: float = 3.0
     max_false_alarms: float = 1.0
+    max_landmarks_per_origin: int = 5000
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", Model(self.model))
         if not -1.0 <= self.min_correlation <= 1.0:
             raise ValueError(f"min_correlation must lie in [-1, 1], got {self.min_correlation}")
-        for name in ("top_k", "iterations", "refinements"):
+        for name in ("top_k", "iterations", "refinements", "max_landmarks_per_origin"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.min_inliers < self.model.minimal_sample:
