@@ -359,3 +359,14 @@ def test_fuzzed_logs_never_crash_the_reader_or_the_estimators(tmp_path: Path, da
     before_noise = run_estimators(write_bytes(tmp_path / "head.tlog", head))[0].messages
     stats, *_ = run_estimators(write_bytes(tmp_path / "fuzz.tlog", head + data + good[len(head):]))
     assert stats.messages >= before_noise  # noise never takes back what was read before it
+
+
+def test_a_log_cut_inside_a_new_message_type_still_replays(tmp_path: Path) -> None:
+    """pymavlink's default mmap log reader crashes on this file; ours yields what is complete."""
+    packer = Packer()
+    whole = packer.pack(MAV.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0))
+    cut = packer.pack(MAV.MAVLink_local_position_ned_message(1, 1, 2, 3, 0, 0, 0))[:-5]
+    log = write_tlog(tmp_path / "cut-new-type.tlog", [(1.0, whole), (1.1, cut)])
+    with pytest.raises(AttributeError):  # the reason open_connection avoids mavmmaplog
+        mavutil.mavlink_connection(str(log))
+    assert [m.get_type() for m in iter_messages(str(log))] == ["ATTITUDE"]

@@ -75,8 +75,10 @@ def is_log_file(url: str) -> bool:
 def open_connection(url: str) -> Any:
     """A pymavlink connection for a connection string; a missing log file raises FileNotFoundError.
 
-    A log is opened with pymavlink's sequential log reader rather than its mmap indexer, which scans
-    the whole file on open and is not meant for streaming.
+    A log is opened with pymavlink's sequential log reader (`mavlogfile`, what mavlink_connection
+    gives with notimestamps=True, but keeping the stamps) rather than the mmap indexer it returns by
+    default: that one pre-scans the file on open and raises AttributeError (pymavlink 2.4.50) when
+    the log is cut inside the first record of a message type.
     """
     if is_log_file(url):
         if not Path(url).is_file():
