@@ -280,3 +280,17 @@ def test_sim_camera_paces_frames_on_its_clock_and_renders_the_route(world_file: 
     assert not np.array_equal(shots[0][0], shots[-1][0]), "the drone moves between frames"
     with pytest.raises(ValueError):
         next(cam.frames(fps=0.0, stop=stop))
+
+
+def test_sim_camera_exposure_wanders_within_its_jitter(world_file: Path) -> None:
+    route = assign_routes(area_layout(4), seed=11, duration_s=60.0)[0]
+    steady = SimCamera(world_file, route, Camera.from_hfov(160, 120), exposure_jitter=0.0)
+    wandering = SimCamera(world_file, route, Camera.from_hfov(160, 120), exposure_jitter=0.08, seed=3)
+    gains = np.array([wandering.exposure_gain(t) for t in np.linspace(0.0, 200.0, 400)])
+    assert gains.min() >= 0.92 - 1e-9 and gains.max() <= 1.08 + 1e-9 and gains.max() - gains.min() > 0.08
+    t = float(np.linspace(0.0, 200.0, 400)[np.argmax(gains)])
+    plain, bright = steady.frame_at(t).astype(float), wandering.frame_at(t).astype(float)
+    unsaturated = bright < 250
+    assert np.median(bright[unsaturated] / np.maximum(plain[unsaturated], 1)) == pytest.approx(gains.max(), abs=0.02)
+    with pytest.raises(ValueError):
+        SimCamera(world_file, route, exposure_jitter=0.7)

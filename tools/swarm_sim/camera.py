@@ -5,11 +5,13 @@ clock() - boot_time, the same convention as FakeAutopilot, so frames and telemet
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from tools.swarm_sim.render import Camera, render
@@ -21,17 +23,31 @@ class SimCamera:
     """Renders the world (mapped read-only, shared by every process) as seen from one route."""
 
     def __init__(self, world_path: Path, route: Route, camera: Camera | None = None,
-                 clock: Callable[[], float] = time.monotonic, boot_time: float | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, boot_time: float | None = None,
+                 exposure_jitter: float = 0.05, seed: int = 0) -> None:
+        if not 0.0 <= exposure_jitter < 0.5:
+            raise ValueError(f"exposure_jitter must be in [0, 0.5), got {exposure_jitter}")
         self.world, self.info = open_world(world_path)
+        self.exposure_jitter = exposure_jitter
+        self._phases = np.random.default_rng(seed).uniform(0.0, 2 * math.pi, 2)
         self.route = route
         self.camera = camera or Camera.from_hfov()
         self.clock = clock
         self.boot_time = clock() if boot_time is None else boot_time
 
+    def exposure_gain(self, route_t: float) -> float:
+        """A slowly wandering auto-exposure gain (1 +- exposure_jitter): real frames of one place differ a little."""
+        wave = math.sin(2 * math.pi * route_t / 17.0 + self._phases[0]) + math.sin(
+            2 * math.pi * route_t / 41.0 + self._phases[1])
+        return 1.0 + 0.5 * self.exposure_jitter * wave
+
     def frame_at(self, route_t: float) -> np.ndarray:
-        """The BGR frame at route time route_t."""
+        """The BGR frame at route time route_t, with the exposure gain of that instant."""
         pose = self.route.pose_at(route_t)
-        return render(self.world, self.info, self.camera, pose.position, pose.roll, pose.pitch, pose.yaw)
+        frame = render(self.world, self.info, self.camera, pose.position, pose.roll, pose.pitch, pose.yaw)
+        if self.exposure_jitter == 0.0:
+            return frame
+        return cv2.convertScaleAbs(frame, alpha=self.exposure_gain(route_t))
 
     def frames(self, fps: float, stop: threading.Event) -> Iterator[tuple[np.ndarray, float]]:
         """(image, capture time on the clock) at `fps` until `stop` is set; a late frame is skipped, not queued."""
