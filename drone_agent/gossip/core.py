@@ -140,10 +140,7 @@ class GossipCore:
             return False
         self.counters["in.landmark"] += 1
         self.counters["in.landmark_bytes"] += len(payload)
-        if origin != self.agent_id:
-            # An origin holds all its own seqs up to any one that exists: an implicit advertisement.
-            known = self._advertised.setdefault(origin, {})
-            known[origin] = max(known.get(origin, -1), seq)
+        self._origin_holds(origin, seq)
         pending = self._pending.get(origin)
         if pending is not None and all(self.holds(origin, s) for s in pending.seqs):
             del self._pending[origin]
@@ -161,6 +158,7 @@ class GossipCore:
         known = self._advertised.setdefault(peer, {})
         for origin, seq in vv.items():
             known[origin] = max(known.get(origin, -1), seq)
+            self._origin_holds(origin, seq)
         ours = self.version_vector()
         if vv == ours:
             self._trickle.hear_consistent()
@@ -175,6 +173,12 @@ class GossipCore:
         for origin, seq in sorted(vv.items()):
             if seq > self._contiguous.get(origin, -1):
                 self._plan_fetch(origin, now)
+
+    def _origin_holds(self, origin: str, seq: int) -> None:
+        """An origin holds all its own seqs up to any one known to exist: an implicit advertisement."""
+        if origin != self.agent_id:
+            known = self._advertised.setdefault(origin, {})
+            known[origin] = max(known.get(origin, -1), seq)
 
     def _valid_vector(self, peer: object, vv: object) -> dict[str, int] | None:
         if not is_valid_id(peer) or peer == self.agent_id or not isinstance(vv, Mapping):
