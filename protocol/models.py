@@ -29,11 +29,10 @@ MAX_DETAIL_CHARS = 120
 JPEG_MAGIC = b"\xff\xd8\xff"
 
 # Histogram schemes: name -> (wire code, number of bins). Codes are part of the wire format: never reuse one.
+# The names are drone_agent.perception.descriptor's: OpenCV HSV or raw BGR, 8x8x8 bins.
 HISTOGRAM_SCHEMES: dict[str, tuple[int, int]] = {
     "hsv888": (1, 512),
-    "rgb888": (2, 512),
-    "hsv16x4x4": (3, 256),
-    "rgb444": (4, 64),
+    "bgr888": (2, 512),
 }
 SCHEME_BY_CODE: dict[int, str] = {code: name for name, (code, _) in HISTOGRAM_SCHEMES.items()}
 ID_REGEX = f"^{ID_PATTERN.pattern}$"  # checked by pydantic-core's regex engine, where $ is the very end
@@ -68,7 +67,8 @@ Metres32 = Annotated[
     float, Field(ge=-MAX_METRES, le=MAX_METRES, allow_inf_nan=False), AfterValidator(as_float32)
 ]
 Sigma32 = Annotated[float, Field(ge=0.0, le=MAX_METRES, allow_inf_nan=False), AfterValidator(as_float32)]
-Unit32 = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False), AfterValidator(as_float32)]
+# RDE density is 1 / (1 + non-negative terms): in (0, 1], plus slack for float rounding of those terms.
+Density32 = Annotated[float, Field(ge=0.0, le=1.0 + 1e-6, allow_inf_nan=False), AfterValidator(as_float32)]
 Metres64 = Annotated[float, Field(ge=-MAX_METRES, le=MAX_METRES, allow_inf_nan=False)]
 Radians = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
 RotationEntry = Annotated[float, Field(ge=-1.0 - 1e-6, le=1.0 + 1e-6, allow_inf_nan=False)]
@@ -112,7 +112,7 @@ class LandmarkDescriptor(Frozen):
     sigma: Sigma32
     scheme: Annotated[str, AfterValidator(_check_scheme)]
     histogram: Annotated[bytes, Field(max_length=4096)]
-    density: Unit32
+    density: Density32
     has_image: bool
 
     @model_validator(mode="after")

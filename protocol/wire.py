@@ -271,9 +271,6 @@ def decode_body(kind: MessageKind, author: str, body: object) -> Message:
         return _DECODERS[kind](author, _tuple(body))
     except (_Mismatch, ValidationError) as error:
         raise ProtocolError(Reason.SCHEMA, f"{kind.name.lower()}: {_short(error)}") from None
-    except (ValueError, TypeError) as error:
-        # Tuple unpacking of a wrong-length array lands here.
-        raise ProtocolError(Reason.SCHEMA, f"{kind.name.lower()}: {error}") from None
 
 
 def _short(error: Exception) -> str:

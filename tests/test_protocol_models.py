@@ -40,6 +40,8 @@ def test_float32_fields_are_rounded_so_a_model_equals_its_wire_copy() -> None:
     assert descriptor.position == (as_float32(0.1), as_float32(0.2), as_float32(0.3))
     assert descriptor.position[0] != 0.1
     assert descriptor.density == as_float32(0.1)
+    rounding_slack = LandmarkDescriptor(**_descriptor(density=1.0 + 1e-15))
+    assert rounding_slack.density == 1.0
 
 
 @pytest.mark.parametrize(
@@ -60,11 +62,11 @@ def test_float32_fields_are_rounded_so_a_model_equals_its_wire_copy() -> None:
         {"position": (0.0, 0.0)},
         {"sigma": -0.5},
         {"density": 1.5},
+        {"density": 1.01},
         {"density": math.nan},
         {"scheme": "hsv999"},
         {"histogram": bytes(511)},
         {"histogram": bytes(513)},
-        {"scheme": "rgb444"},
         {"extra_field": 1},
     ],
 )
@@ -74,8 +76,10 @@ def test_descriptor_refuses_invalid_values(changes: dict[str, Any]) -> None:
 
 
 def test_histogram_length_follows_the_scheme() -> None:
-    small = LandmarkDescriptor(**_descriptor(scheme="rgb444", histogram=bytes(64)))
-    assert len(small.histogram) == 64
+    bgr = LandmarkDescriptor(**_descriptor(scheme="bgr888"))
+    assert bgr.scheme == "bgr888" and len(bgr.histogram) == 512
+    with pytest.raises(ValidationError):
+        LandmarkDescriptor(**_descriptor(scheme="bgr888", histogram=bytes(64)))
 
 
 def test_digest_bounds() -> None:
