@@ -82,6 +82,17 @@ def test_world_opens_as_a_read_only_memmap_with_its_sidecar(world_file: Path) ->
     assert info.extent_east_m == pytest.approx(image.shape[1] * 0.25)
 
 
+def test_oversized_worlds_are_refused_and_failed_writes_leave_no_files(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="coarser pixels"):
+        world_info_for(area_layout(2000), seed=1)
+    assert world_info_for(area_layout(2000), seed=1, metres_per_pixel=0.5).width_px > 0
+    with pytest.raises(ValueError):
+        world_info_for(area_layout(1), seed=1, metres_per_pixel=0.0)
+    with pytest.raises(TypeError):
+        write_world(tmp_path / "w.npy", WorldInfo(0.25, 64, 64, "not a seed"))  # type: ignore[arg-type]
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_world_pixel_mapping_round_trips_and_puts_north_up() -> None:
     info = WorldInfo(0.5, 200, 100, 0)
     assert np.allclose(info.world_to_pixel(np.array([0.25, 0.25])), [0.0, 99.0])

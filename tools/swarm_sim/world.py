@@ -35,6 +35,7 @@ DIKE_COLOUR = (105, 130, 135)
 TREE_COLOURS = [(40, 85, 50), (35, 75, 45), (50, 95, 60)]
 OUTSIDE_COLOUR = (100, 120, 135)
 BAND_ROWS = 1024
+MAX_WORLD_BYTES = 4 * 2**30
 HAZE_GREY = 152.0
 HAZE = 0.3
 
@@ -80,8 +81,13 @@ def world_info_for(layout: AreaLayout, seed: int, metres_per_pixel: float = 0.25
     """The world that holds a layout of drone areas at the given resolution."""
     if not (0.02 <= metres_per_pixel <= 5.0):
         raise ValueError(f"metres_per_pixel must be in [0.02, 5], got {metres_per_pixel}")
-    return WorldInfo(metres_per_pixel, math.ceil(layout.extent_east_m / metres_per_pixel),
+    info = WorldInfo(metres_per_pixel, math.ceil(layout.extent_east_m / metres_per_pixel),
                      math.ceil(layout.extent_north_m / metres_per_pixel), int(seed))
+    size = info.width_px * info.height_px * 3
+    if size > MAX_WORLD_BYTES:
+        raise ValueError(f"a {info.extent_east_m:.0f} x {info.extent_north_m:.0f} m world at {metres_per_pixel} m/px "
+                         f"needs {size / 2**30:.1f} GiB (cap {MAX_WORLD_BYTES / 2**30:.0f} GiB): use coarser pixels")
+    return info
 
 
 def _parcel_labels(rng: np.random.Generator, shape_coarse: tuple[int, int], spacing_px: float) -> np.ndarray:
@@ -278,18 +284,23 @@ def _haze_and_grain(out: np.ndarray, rng: np.random.Generator) -> None:
 
 
 def write_world(path: Path, info: WorldInfo) -> Path:
-    """Generate the world straight into `path` (.npy, via a temporary file and an atomic rename) plus a JSON sidecar."""
+    """Generate the world straight into `path` (.npy) plus its JSON sidecar, each via a temporary file and an
+    atomic rename, so a reader never maps a half-written world."""
     path = Path(path)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}.npy")
-    image = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
-                                      shape=(info.height_px, info.width_px, 3))
+    tmp_sidecar = path.with_name(path.name + f".tmp{os.getpid()}.json")
     try:
+        image = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
+                                          shape=(info.height_px, info.width_px, 3))
         _render_into(image, info)
         image.flush()
-    finally:
         del image
-    sidecar_path(path).write_text(json.dumps(asdict(info), indent=2) + "\n")
-    os.replace(tmp, path)
+        tmp_sidecar.write_text(json.dumps(asdict(info), indent=2) + "\n")
+        os.replace(tmp, path)
+        os.replace(tmp_sidecar, sidecar_path(path))
+    finally:
+        tmp.unlink(missing_ok=True)
+        tmp_sidecar.unlink(missing_ok=True)
     return path
 
 
