@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import time
 from collections.abc import Callable
 
@@ -19,7 +20,7 @@ SWARM = "alpha"
 
 def sample_descriptors(count: int, seed: int) -> list[LandmarkDescriptor]:
     """`count` distinct descriptors with pseudo-random 512-bin histograms (seeded, reproducible)."""
-    rng = __import__("random").Random(seed)
+    rng = random.Random(seed)
     return [
         LandmarkDescriptor(
             origin=f"d{i % 50:02d}", seq=i, captured_at=1765690000.0 + i * 0.5,
