@@ -87,6 +87,9 @@ def test_drift_is_a_seeded_random_walk_growing_like_sqrt_time() -> None:
     assert np.allclose(walk.at(0.0), 0.0) and np.allclose(walk.at(-5.0), 0.0)
     assert np.allclose(walk.at(100.0), walk.at(1000.0))
     assert np.allclose(walk.at(2.5), 0.5 * (walk.offsets[2] + walk.offsets[3]))
+    assert walk.max_abs_between(500.0, 600.0) == pytest.approx(float(np.linalg.norm(walk.offsets[-1, :2])))
+    inside = max(float(np.linalg.norm(walk.at(t)[:2])) for t in np.linspace(10.0, 20.0, 101))
+    assert inside <= walk.max_abs_between(10.0, 20.0) + 1e-12
     ends = np.array([DriftWalk.create(np.random.default_rng(s), noise, 100.0).at(100.0)[0] for s in range(400)])
     assert ends.std() == pytest.approx(0.05 * 10.0, rel=0.15)
 

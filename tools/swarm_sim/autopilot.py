@@ -79,8 +79,8 @@ class DriftWalk:
 
     def max_abs_between(self, t0: float, t1: float) -> float:
         """Largest horizontal drift magnitude over [t0, t1] (interpolation never exceeds the samples)."""
-        lo = max(0, int(math.floor(t0 / self.step_s)))
-        hi = min(len(self.offsets), int(math.ceil(t1 / self.step_s)) + 1)
+        lo = min(len(self.offsets) - 1, max(0, int(math.floor(t0 / self.step_s))))
+        hi = max(lo + 1, min(len(self.offsets), int(math.ceil(t1 / self.step_s)) + 1))
         return float(np.max(np.linalg.norm(self.offsets[lo:hi, :2], axis=1)))
 
 

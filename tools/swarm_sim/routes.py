@@ -143,7 +143,7 @@ class Route:
 
 
 def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: float,
-                  sigma_s: float = 2.5, lead_s: float | None = None) -> Route:
+                  sigma_s: float = 2.5) -> Route:
     """A route that hovers at the first waypoint, flies the legs at `speed`, and stops at the last one."""
     pts = np.asarray(waypoints, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
@@ -157,8 +157,7 @@ def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: fl
     if len(legs) == 0:
         raise ValueError("waypoints must not all coincide")
     velocities = legs / lengths[:, None] * speed
-    start = 3 * sigma_s if lead_s is None else lead_s
-    times = start + np.concatenate([[0.0], np.cumsum(lengths / speed)])
+    times = 3 * sigma_s + np.concatenate([[0.0], np.cumsum(lengths / speed)])
     delta_v = np.diff(np.vstack([np.zeros(2), velocities, np.zeros(2)]), axis=0)
     return Route(kind, pts[0].copy(), float(altitude_m), float(sigma_s), times, delta_v)
 
