@@ -5,9 +5,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from drone_agent.navigation.autopilot import AutopilotEstimator
-from drone_agent.navigation.simstate import north_east, simstate_latlon
+from drone_agent.navigation.geodesy import north_east
+from drone_agent.navigation.simstate import simstate_latlon
 from drone_agent.runtime.mavlink_source import iter_messages, mavutil
 
 MAV = mavutil.mavlink
@@ -76,3 +78,44 @@ def test_needs_attitude_and_finite_fields() -> None:
     assert after is not None and after.roll == 0.1  # the bad ATTITUDE did not replace the good one
     assert dict(est.skipped) == {"no_attitude": 1, "non_finite": 3, "time_not_increasing": 1}
     assert est.frame == 0
+
+
+def test_global_position_source_on_the_real_arduplane_log(mavlink_dir: Path) -> None:
+    """A real Pixhawk log has no LOCAL_POSITION_NED: GLOBAL_POSITION_INT gives the poses instead.
+
+    Checked against the raw GPS (GPS_RAW_INT, not truth: it lags the EKF by a fraction of a second)
+    and the README's ceiling of ~105 m. Measured: 1098 poses, median 0.15 m, p95 11.9 m from the GPS,
+    highest at 105.4 m; the p95 is GPS lag in turns at ~25 m/s.
+    """
+    local, estimator = AutopilotEstimator(), AutopilotEstimator(source="global")
+    gps: tuple[float, float] | None = None
+    gaps, heights = [], []
+    for msg in iter_messages(str(mavlink_dir / "real-arduplane.tlog")):
+        if msg.get_type() == "GPS_RAW_INT" and msg.fix_type >= 3:
+            gps = (msg.lat * 1e-7, msg.lon * 1e-7)
+        assert local.update(msg) is None
+        pose = estimator.update(msg)
+        if pose is None or gps is None or estimator.origin is None:
+            continue
+        north, east = north_east(*gps, estimator.origin)
+        gaps.append(math.hypot(pose.north - north, pose.east - east))
+        heights.append(-pose.down)
+    print(f"\nreal ArduPlane, GLOBAL_POSITION_INT poses vs GPS_RAW_INT: {len(gaps)} poses, median "
+          f"{np.median(gaps):.2f} m, p95 {np.percentile(gaps, 95):.2f} m; top {max(heights):.1f} m")
+    assert len(gaps) > 1000 and estimator.frame == 0 and not estimator.skipped
+    assert np.median(gaps) < 1.0 and np.percentile(gaps, 95) < 20.0
+    assert 95.0 < max(heights) < 115.0
+
+
+def test_global_source_refuses_no_fix_and_impossible_coordinates() -> None:
+    est = AutopilotEstimator(source="global")
+    est.update(MAV.MAVLink_attitude_message(1000, 0, 0, 0, 0, 0, 0))
+    assert est.update(MAV.MAVLink_global_position_int_message(1000, 0, 0, 0, 0, 0, 0, 0, 0)) is None
+    assert est.update(MAV.MAVLink_global_position_int_message(1100, 2_000_000_000, 10, 0, 0, 0, 0, 0, 0)) is None
+    first = est.update(MAV.MAVLink_global_position_int_message(1200, -353_600_000, 1_491_650_000, 0, 50_000, 100, 0, -50, 0))
+    later = est.update(MAV.MAVLink_global_position_int_message(1300, -353_599_910, 1_491_650_000, 0, 51_000, 100, 0, -50, 0))
+    assert first is not None and (first.north, first.east, first.down) == (0.0, 0.0, -50.0)
+    assert later is not None and later.north == pytest.approx(1.0, abs=0.01) and later.down == -51.0
+    assert dict(est.skipped) == {"no_fix": 1, "out_of_range": 1}
+    with pytest.raises(ValueError, match="source"):
+        AutopilotEstimator(source="gps")  # type: ignore[arg-type]

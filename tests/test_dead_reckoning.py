@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.dead_reckoning import GRAVITY_NED, DeadReckoning, integrate_step
 from drone_agent.navigation.rotation import body_to_ned
-from drone_agent.navigation.simstate import north_east, simstate_latlon
+from drone_agent.navigation.geodesy import north_east
+from drone_agent.navigation.simstate import simstate_latlon
 from drone_agent.runtime.mavlink_source import iter_messages, mavutil
 
 MAV = mavutil.mavlink
