@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,8 @@ import pytest
 
 from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.geodesy import north_east
+from drone_agent.navigation.geolocation import CameraIntrinsics, ground_point
+from drone_agent.navigation.pose import PoseHistory
 from drone_agent.navigation.simstate import simstate_latlon
 from drone_agent.runtime.mavlink_source import iter_messages, mavutil
 
@@ -119,3 +122,33 @@ def test_global_source_refuses_no_fix_and_impossible_coordinates() -> None:
     assert dict(est.skipped) == {"no_fix": 1, "out_of_range": 1}
     with pytest.raises(ValueError, match="source"):
         AutopilotEstimator(source="gps")  # type: ignore[arg-type]
+
+
+def frame_time(path: Path) -> float:
+    """Capture time of a real frame from its name: rawYYYYMMDDhhmmssCCZ.png, UTC, CC in 1/100 s."""
+    stamp = path.stem.removeprefix("raw").removesuffix("Z")
+    moment = datetime.strptime(stamp[:14], "%Y%m%d%H%M%S").replace(tzinfo=timezone.utc)
+    return moment.timestamp() + int(stamp[14:]) / 100
+
+
+def test_real_frames_find_their_pose_on_the_receive_clock(mavlink_dir: Path) -> None:
+    """The three real nadir frames, stamped in UTC, fall inside the real log's pose history."""
+    estimator, history = AutopilotEstimator(source="global", clock="receive"), PoseHistory(capacity=4096)
+    for msg in iter_messages(str(mavlink_dir / "real-arduplane.tlog")):
+        if (pose := estimator.update(msg)) is not None:
+            history.add(pose)
+    frames = sorted(mavlink_dir.glob("raw*Z.png"))
+    assert len(frames) == 3 and history.rejected == 0
+    poses = [history.at(frame_time(frame)) for frame in frames]
+    width, height = 1280, 960
+    camera = CameraIntrinsics(fx=1000.0, fy=1000.0, cx=width / 2, cy=height / 2)  # only the centre is used
+    for frame, pose in zip(frames, poses):
+        centre = ground_point(pose, (width / 2, height / 2), camera)
+        print(f"\n{frame.name}: pose N {pose.north:.1f} E {pose.east:.1f} alt {-pose.down:.1f} m, "
+              f"roll {math.degrees(pose.roll):.1f} pitch {math.degrees(pose.pitch):.1f} deg; centre on ground {centre}")
+        assert centre is not None and 5.0 < -pose.down < 110.0  # airborne (a low pass over the runway)
+        # The optical axis is body down: it meets the ground h*tan(tilt) from the point below the drone.
+        tilt = math.acos(math.cos(pose.roll) * math.cos(pose.pitch))
+        offset = math.hypot(centre[0] - pose.north, centre[1] - pose.east)
+        assert offset == pytest.approx(-pose.down * math.tan(tilt), rel=1e-9, abs=1e-9)
+    assert poses[0].time < poses[1].time < poses[2].time

@@ -12,10 +12,11 @@ from typing import Any, Literal
 import numpy as np
 
 from .geodesy import degrees_from_e7, north_east
-from .messages import Attitude, BadSample, attitude_from_message, boot_time_s, finite_fields
+from .messages import Attitude, BadSample, attitude_from_message, boot_time_s, finite_fields, receive_time_s
 from .pose import Pose
 
 PositionSource = Literal["local", "global"]
+Clock = Literal["autopilot", "receive"]
 POSITION_MESSAGES: dict[str, str] = {"local": "LOCAL_POSITION_NED", "global": "GLOBAL_POSITION_INT"}
 
 
@@ -25,16 +26,23 @@ class AutopilotEstimator:
     `source="local"` reads LOCAL_POSITION_NED; `"global"` reads GLOBAL_POSITION_INT for autopilots
     that send no local position (the real ArduPlane 3.6 log): metres from the first fix, down from
     the altitude above home. One source only, since their origins differ.
+    `clock="autopilot"` stamps poses with the autopilot's boot clock (exact sample times);
+    `"receive"` with the time the message arrived, the clock a companion computer's frames carry.
     A position further than `reset_distance_m` from where the previous position and velocity predict
     is taken as a reset of the local frame (default 100 m: twice what a 25 m/s turn misses in a 3 s gap).
     """
 
-    def __init__(self, *, source: PositionSource = "local", reset_distance_m: float = 100.0) -> None:
+    def __init__(
+        self, *, source: PositionSource = "local", clock: Clock = "autopilot", reset_distance_m: float = 100.0
+    ) -> None:
+        if clock not in ("autopilot", "receive"):
+            raise ValueError(f"clock must be 'autopilot' or 'receive', got {clock!r}")
         if source not in POSITION_MESSAGES:
             raise ValueError(f"source must be one of {sorted(POSITION_MESSAGES)}, got {source!r}")
         if not reset_distance_m > 0:
             raise ValueError(f"reset_distance_m must be > 0, got {reset_distance_m}")
         self.source = source
+        self.clock = clock
         self.reset_distance_m = reset_distance_m
         self._origin: tuple[float, float] | None = None
         self.skipped: dict[str, int] = Counter()
@@ -61,7 +69,7 @@ class AutopilotEstimator:
 
     def _pose(self, msg: Any) -> Pose:
         position, velocity = self._local(msg) if self.source == "local" else self._global(msg)
-        t = boot_time_s(msg)
+        t = boot_time_s(msg) if self.clock == "autopilot" else receive_time_s(msg)
         attitude = self._attitude
         if attitude is None:
             raise BadSample("no_attitude")

@@ -51,6 +51,18 @@ def boot_time_s(msg: Any) -> float:
     return ms * 1e-3
 
 
+def receive_time_s(msg: Any) -> float:
+    """When the message reached the ground: pymavlink's `_timestamp` (host clock, or a .tlog's record).
+
+    Frames are stamped on the host clock, and an autopilot's boot clock cannot always be mapped to
+    it (the real ArduPlane log's boot time runs up to 20x faster than its record stamps).
+    """
+    stamp = getattr(msg, "_timestamp", None)
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
+        raise BadSample("no_receive_time", f"{msg.get_type()}._timestamp={stamp!r}")
+    return float(stamp)
+
+
 @dataclass(frozen=True, slots=True)
 class Attitude:
     """ATTITUDE: autopilot time (s) and roll, pitch, yaw in radians (body FRD relative to NED)."""
