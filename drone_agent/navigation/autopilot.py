@@ -56,7 +56,7 @@ class AutopilotEstimator:
         return self._origin
 
     def update(self, msg: Any) -> Pose | None:
-        """Feed any MAVLink message; returns a pose after each usable LOCAL_POSITION_NED, else None."""
+        """Feed any MAVLink message; returns a pose after each usable position message, else None."""
         kind = msg.get_type()
         try:
             if kind == "ATTITUDE":

@@ -55,7 +55,7 @@ def receive_time_s(msg: Any) -> float:
     """When the message reached the ground: pymavlink's `_timestamp` (host clock, or a .tlog's record).
 
     Frames are stamped on the host clock, and an autopilot's boot clock cannot always be mapped to
-    it (the real ArduPlane log's boot time runs up to 20x faster than its record stamps).
+    it (the real ArduPlane log's boot time runs over 20x faster than its record stamps in places).
     """
     stamp = getattr(msg, "_timestamp", None)
     if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
