@@ -82,8 +82,8 @@ def main() -> None:
           f"= {source_us / parse_us:4.2f}x parse; {replay['batches']} batches, "
           f"{replay['messages'] / replay['batches']:.0f} msg/batch")
     print(f"message loop reading get_type() only          {type_only_us:7.2f} us/msg")
-    print(f"AutopilotEstimator.update, all messages       {autopilot_us:7.2f} us/msg  = {autopilot_us / type_only_us:5.1f}x type-only")
-    print(f"DeadReckoning.update, all messages            {dead_reckoning_us:7.2f} us/msg  = {dead_reckoning_us / type_only_us:5.1f}x type-only")
+    for name, us in (("AutopilotEstimator.update", autopilot_us), ("DeadReckoning.update", dead_reckoning_us)):
+        print(f"{name + ', all messages':45s} {us:7.2f} us/msg  = {us / type_only_us:5.1f}x type-only")
     print(f"ground_point (one pixel)                      {geo_us:7.2f} us/call")
 
 

@@ -20,4 +20,6 @@ def north_east(lat: float, lon: float, origin: tuple[float, float]) -> tuple[flo
     """Metres north and east of `origin` (lat, lon in degrees)."""
     lat0, lon0 = origin
     d_lon = (lon - lon0 + 180.0) % 360.0 - 180.0
-    return math.radians(lat - lat0) * EARTH_RADIUS_M, math.radians(d_lon) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    north = math.radians(lat - lat0) * EARTH_RADIUS_M
+    east = math.radians(d_lon) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    return north, east

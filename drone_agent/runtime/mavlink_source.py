@@ -197,7 +197,9 @@ class MavlinkSource:
         if not 0 < silence_s <= reconnect_after_s:
             raise ValueError(f"need 0 < silence_s <= reconnect_after_s, got {silence_s}, {reconnect_after_s}")
         if max_pending < 1 or batch_size < 1 or not batch_s >= 0:
-            raise ValueError(f"need max_pending >= 1, batch_size >= 1, batch_s >= 0; got {max_pending}, {batch_size}, {batch_s}")
+            raise ValueError(
+                f"need max_pending >= 1, batch_size >= 1, batch_s >= 0; got {max_pending}, {batch_size}, {batch_s}"
+            )
         self.url = url
         self.is_log = is_log_file(url)
         self.stats = LinkStats()
