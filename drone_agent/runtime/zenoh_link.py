@@ -1,0 +1,372 @@
+"""The Zenoh adapter: owns one session and turns it into calls on the loop thread, bytes counted per kind.
+
+Thin on purpose (the gossip logic is the pure core's): it declares the subscribers for peers'
+landmarks and digests, the liveliness token and subscriber, and the queryables the agent serves;
+it puts, and runs gets in a worker thread (a blocking get on the loop thread cannot reach this
+process's own queryables). Zenoh callbacks only append to a bounded deque and wake the loop once
+per batch. Payloads stay opaque bytes: an injected `decode(key, payload)` judges them, and what it
+rejects is counted per reason and per peer and logged at most once per peer per minute, never raised.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Protocol
+
+import zenoh
+
+from protocol.errors import ProtocolError
+from protocol.keys import (
+    KeyKind,
+    ParsedKey,
+    agent_key,
+    alive_key,
+    check_id,
+    kind_wildcard,
+    origin_wildcard,
+    parse_key,
+    sync_key,
+)
+from protocol.models import Traffic
+
+LOG = logging.getLogger(__name__)
+UNKNOWN_PEER = "?"
+Decoder = Callable[[str, bytes], object]
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A payload that parsed and decoded: its key, the bytes as they came, and the decoded message."""
+
+    key: ParsedKey
+    payload: bytes
+    message: object
+
+
+@dataclass(frozen=True, slots=True)
+class IncomingQuery:
+    """A query to one of our queryables: the concrete key asked, its parameters, its decoded payload."""
+
+    key: str
+    parameters: str
+    message: object | None
+
+
+QueryHandler = Callable[[IncomingQuery], Iterable[tuple[str, bytes]]]
+
+
+class LinkListener(Protocol):
+    """What the agent implements to hear from the link; called on the loop thread only."""
+
+    def landmark_received(self, received: Received) -> None: ...
+
+    def digest_received(self, received: Received) -> None: ...
+
+    def peer_changed(self, peer: str, alive: bool) -> None: ...
+
+
+@dataclass(slots=True)
+class _KindTraffic:
+    msgs_in: int = 0
+    bytes_in: int = 0
+    msgs_out: int = 0
+    bytes_out: int = 0
+
+
+class ZenohLink:
+    """One Zenoh session for one agent; use as a context manager from inside the running loop."""
+
+    def __init__(
+        self,
+        config: zenoh.Config,
+        swarm: str,
+        agent: str,
+        decode: Decoder,
+        listener: LinkListener,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        inbox_limit: int = 65536,
+        max_replies: int = 4096,
+        log_every: float = 60.0,
+    ) -> None:
+        self.swarm = check_id(swarm, "swarm id")
+        self.agent = check_id(agent, "agent id")
+        self.rejected: Counter[str] = Counter()
+        self.rejected_by_peer: Counter[tuple[str, str]] = Counter()
+        self.wakeups = 0
+        self.handler_errors = 0
+        self._config = config
+        self._decode = decode
+        self._listener = listener
+        self._clock = clock
+        self._inbox_limit = inbox_limit
+        self._max_replies = max_replies
+        self._log_every = log_every
+        self._last_logged: dict[str, float] = {}
+        self._traffic: dict[KeyKind, _KindTraffic] = {kind: _KindTraffic() for kind in KeyKind}
+        self._handlers: dict[KeyKind, QueryHandler] = {}
+        self._lock = threading.Lock()
+        self._inbox: deque[tuple[str, object]] = deque()
+        self._inbox_dropped = 0
+        self._wake_pending = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._session: zenoh.Session | None = None
+        self._declared: list[object] = []
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def __enter__(self) -> ZenohLink:
+        self.open()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Open the session and declare subscribers and the liveliness token (needs a running loop)."""
+        self._loop = asyncio.get_running_loop()
+        session = zenoh.open(self._config)
+        self._session = session
+        try:
+            remote = zenoh.Locality.REMOTE
+            for kind in (KeyKind.LANDMARK, KeyKind.DIGEST):
+                self._declared.append(
+                    session.declare_subscriber(
+                        kind_wildcard(self.swarm, kind), self._on_sample, allowed_origin=remote
+                    )
+                )
+            self._declared.append(session.liveliness().declare_token(alive_key(self.swarm, self.agent)))
+            self._declared.append(
+                session.liveliness().declare_subscriber(
+                    kind_wildcard(self.swarm, KeyKind.ALIVE), self._on_alive, history=True
+                )
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close the session (idempotent); later Zenoh callbacks are dropped."""
+        with self._lock:
+            session, self._session = self._session, None
+            pending = list(self._inbox)
+            self._inbox.clear()
+        for tag, item in pending:
+            if tag == "query":
+                item[1].drop()  # type: ignore[index]
+        self._declared.clear()
+        if session is not None:
+            session.close()
+
+    def _require_session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("the Zenoh link is not open")
+        return self._session
+
+    # --- what the agent calls -----------------------------------------------------------------
+
+    def serve(self, kind: KeyKind, handler: QueryHandler) -> str:
+        """Declare our queryable for `kind` (sync, status, map, or img of our own landmarks); its key."""
+        if kind is KeyKind.IMAGE:
+            key = origin_wildcard(self.swarm, kind, self.agent)
+        elif kind in (KeyKind.SYNC, KeyKind.STATUS, KeyKind.MAP):
+            key = agent_key(self.swarm, kind, self.agent)
+        else:
+            raise ValueError(f"{kind.value} is not something an agent serves")
+        if kind in self._handlers:
+            raise ValueError(f"a {kind.value} queryable is already declared")
+        self._handlers[kind] = handler
+        session = self._require_session()
+        self._declared.append(
+            session.declare_queryable(key, lambda query: self._push("query", (kind, query)))
+        )
+        return key
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Put `payload` on `key` (one of ours, built with protocol/keys.py) and count it."""
+        kind = parse_key(key).kind
+        self._require_session().put(key, payload)
+        self._count_out(kind, len(payload))
+
+    async def get(self, selector: str, payload: bytes | None = None, timeout: float = 2.0) -> list[Received]:
+        """Query `selector` from a worker thread; the replies that decode, counted under its kind."""
+        kind = parse_key(selector).kind
+        self._count_out(kind, len(payload or b""))
+        raw = await asyncio.to_thread(self._blocking_get, selector, payload, timeout)
+        out: list[Received] = []
+        for key, body in raw:
+            self._count_in(kind, len(body))
+            received = self._accept(key, body)
+            if received is not None:
+                out.append(received)
+        return out
+
+    async def fetch(self, peer: str, request: bytes, timeout: float = 2.0) -> list[Received]:
+        """A directed catch-up: ask only `peer`'s sync queryable; keep the landmark replies."""
+        replies = await self.get(sync_key(self.swarm, peer), request, timeout)
+        landmarks = [r for r in replies if r.key.kind is KeyKind.LANDMARK]
+        for _ in range(len(replies) - len(landmarks)):
+            self._reject("unexpected_reply", peer, "a sync reply that is not a landmark")
+        return landmarks
+
+    def traffic(self) -> dict[KeyKind, Traffic]:
+        """Messages and bytes in and out per key kind, as the Status message carries them."""
+        return {
+            kind: Traffic(msgs_in=t.msgs_in, bytes_in=t.bytes_in, msgs_out=t.msgs_out, bytes_out=t.bytes_out)
+            for kind, t in self._traffic.items()
+        }
+
+    def rejections(self) -> Counter[str]:
+        """Rejected inputs per reason, including samples dropped because the inbox was full."""
+        with self._lock:
+            dropped = self._inbox_dropped
+        total = Counter(self.rejected)
+        if dropped:
+            total["inbox_full"] += dropped
+        return total
+
+    # --- Zenoh threads: hand over and wake the loop once per batch ----------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._push("sample", sample)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        self._push("alive", sample)
+
+    def _push(self, tag: str, item: object) -> None:
+        with self._lock:
+            if self._session is None or self._loop is None:
+                return
+            if len(self._inbox) >= self._inbox_limit:
+                self._inbox_dropped += 1
+                if isinstance(item, tuple) and isinstance(item[1], zenoh.Query):
+                    item[1].drop()
+                return
+            self._inbox.append((tag, item))
+            if self._wake_pending:
+                return
+            self._wake_pending = True
+            loop = self._loop
+        try:
+            loop.call_soon_threadsafe(self._drain)
+        except RuntimeError:  # the loop has closed: nobody is left to hear it
+            with self._lock:
+                self._wake_pending = False
+
+    def _blocking_get(self, selector: str, payload: bytes | None, timeout: float) -> list[tuple[str, bytes]]:
+        replies = self._require_session().get(
+            selector,
+            payload=payload,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            accept_replies=zenoh.ReplyKeyExpr.ANY,
+            timeout=timeout,
+        )
+        out: list[tuple[str, bytes]] = []
+        for reply in replies:
+            sample = reply.ok
+            if sample is not None and len(out) < self._max_replies:
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
+    # --- the loop thread ----------------------------------------------------------------------
+
+    def _drain(self) -> None:
+        with self._lock:
+            batch = list(self._inbox)
+            self._inbox.clear()
+            self._wake_pending = False
+        self.wakeups += 1
+        for tag, item in batch:
+            if tag == "sample":
+                self._handle_sample(item)  # type: ignore[arg-type]
+            elif tag == "alive":
+                self._handle_alive(item)  # type: ignore[arg-type]
+            else:
+                self._handle_query(*item)  # type: ignore[misc]
+
+    def _handle_sample(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        received = self._accept(key, payload, count=True)
+        if received is None:
+            return
+        if received.key.kind is KeyKind.LANDMARK:
+            self._listener.landmark_received(received)
+        elif received.key.kind is KeyKind.DIGEST:
+            self._listener.digest_received(received)
+
+    def _handle_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = parse_key(str(sample.key_expr))
+        except ProtocolError as error:
+            self._reject(error.reason.value, UNKNOWN_PEER, error.detail)
+            return
+        if parsed.kind is KeyKind.ALIVE and parsed.agent != self.agent:
+            self._listener.peer_changed(parsed.agent, sample.kind == zenoh.SampleKind.PUT)
+
+    def _handle_query(self, kind: KeyKind, query: zenoh.Query) -> None:
+        """Decode, ask the agent's handler, reply from the loop thread, and always drop the query."""
+        try:
+            key = str(query.key_expr)
+            body = query.payload.to_bytes() if query.payload is not None else b""
+            self._count_in(kind, len(body))
+            message: object | None = None
+            if body:
+                received = self._accept(key, body)
+                if received is None:
+                    return
+                message = received.message
+            try:
+                replies = list(self._handlers[kind](IncomingQuery(key, str(query.parameters), message)))
+            except Exception:  # our handler's bug: log it, answer nothing, keep the batch going
+                self.handler_errors += 1
+                LOG.exception("the %s queryable handler failed", kind.value)
+                return
+            for reply_key, reply_payload in replies:
+                query.reply(reply_key, reply_payload)
+                self._count_out(kind, len(reply_payload))
+        finally:
+            query.drop()
+
+    def _accept(self, key: str, payload: bytes, count: bool = False) -> Received | None:
+        """Parse the key and decode the payload; a rejection is counted and logged, never raised."""
+        try:
+            parsed = parse_key(key)
+        except ProtocolError as error:
+            self._reject(error.reason.value, UNKNOWN_PEER, error.detail)
+            return None
+        if count:
+            self._count_in(parsed.kind, len(payload))
+        try:
+            message = self._decode(key, payload)
+        except ProtocolError as error:
+            self._reject(error.reason.value, parsed.agent, error.detail)
+            return None
+        except Exception as error:  # a decoder bug must not let a peer's bytes stop the agent
+            self._reject("decoder_error", parsed.agent, repr(error))
+            return None
+        return Received(parsed, payload, message)
+
+    def _reject(self, reason: str, peer: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        self.rejected_by_peer[(peer, reason)] += 1
+        now = self._clock()
+        last = self._last_logged.get(peer)
+        if last is None or now - last >= self._log_every:
+            self._last_logged[peer] = now
+            LOG.warning("dropped input from peer=%s reason=%s detail=%s", peer, reason, detail[:200])
+
+    def _count_in(self, kind: KeyKind, size: int) -> None:
+        traffic = self._traffic[kind]
+        traffic.msgs_in += 1
+        traffic.bytes_in += size
+
+    def _count_out(self, kind: KeyKind, size: int) -> None:
+        traffic = self._traffic[kind]
+        traffic.msgs_out += 1
+        traffic.bytes_out += size

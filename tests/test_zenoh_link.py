@@ -1,0 +1,301 @@
+"""ZenohLink with real Zenoh sessions on tcp/127.0.0.1 (multicast off), in one process and across processes.
+
+Payloads are real protocol envelopes (protocol.codec with a test swarm key), so the decode path and its
+rejections are the agent's. Every wait is a bounded loop; every session is closed; child processes
+are stopped by their PID.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from drone_agent.runtime.zenoh_config import build_config, loopback_settings
+from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
+from protocol import codec
+from protocol.keys import KeyKind, digest_key, landmark_key
+from protocol.models import Digest, LandmarkDescriptor, SyncRequest
+
+SWARM = "test"
+KEY = b"k" * 32
+OTHER_KEY = b"x" * 32
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def decode(key: str, payload: bytes) -> object:
+    return codec.decode(payload, KEY, swarm=SWARM, keyexpr=key)
+
+
+def descriptor(origin: str, seq: int) -> LandmarkDescriptor:
+    return LandmarkDescriptor(
+        origin=origin, seq=seq, captured_at=float(seq), position=(1.0, 2.0, 0.0), sigma=0.5,
+        scheme="hsv888", histogram=bytes((seq + i) % 256 for i in range(512)), density=0.25,
+        has_image=False,
+    )
+
+
+def encoded(origin: str, seq: int, key: bytes = KEY) -> bytes:
+    return codec.encode(descriptor(origin, seq), key, swarm=SWARM)
+
+
+class Recorder:
+    """A LinkListener that keeps what it heard."""
+
+    def __init__(self) -> None:
+        self.landmarks: list[Received] = []
+        self.digests: list[Received] = []
+        self.peers: list[tuple[str, bool]] = []
+
+    def landmark_received(self, received: Received) -> None:
+        self.landmarks.append(received)
+
+    def digest_received(self, received: Received) -> None:
+        self.digests.append(received)
+
+    def peer_changed(self, peer: str, alive: bool) -> None:
+        self.peers.append((peer, alive))
+
+    def alive(self) -> set[str]:
+        state: dict[str, bool] = {}
+        for peer, up in self.peers:
+            state[peer] = up
+        return {peer for peer, up in state.items() if up}
+
+
+async def until(predicate: Callable[[], bool], attempts: int = 500) -> bool:
+    """Poll `predicate` every 10 ms, at most `attempts` times (5 s by default)."""
+    for _ in range(attempts):
+        if predicate():
+            return True
+        await asyncio.sleep(0.01)
+    return predicate()
+
+
+def sync_server(agent: str, seqs: range) -> Callable[[IncomingQuery], list[tuple[str, bytes]]]:
+    """A sync handler holding `agent`'s own descriptors for `seqs`; records who it served."""
+    store = {seq: encoded(agent, seq) for seq in seqs}
+
+    def handle(query: IncomingQuery) -> list[tuple[str, bytes]]:
+        request = query.message
+        assert isinstance(request, SyncRequest)
+        handle.served += 1  # type: ignore[attr-defined]
+        return [
+            (landmark_key(SWARM, request.origin, seq), store[seq])
+            for r in request.ranges for seq in range(r.first, r.last + 1) if seq in store
+        ]
+
+    handle.served = 0  # type: ignore[attr-defined]
+    return handle
+
+
+@contextmanager
+def links(count: int) -> Iterator[list[tuple[ZenohLink, Recorder]]]:
+    """`count` links in this process: the first listens, the others connect to it (gossip builds the mesh)."""
+    ports = [free_port() for _ in range(count)]
+    with ExitStack() as stack:
+        out = []
+        for index, port in enumerate(ports):
+            recorder = Recorder()
+            settings = loopback_settings(port, ports[:1] if index else ())
+            link = ZenohLink(build_config(settings), SWARM, f"a{index}", decode, recorder)
+            out.append((stack.enter_context(link), recorder))
+        yield out
+
+
+def test_a_put_reaches_the_peers_but_not_its_sender_and_bytes_are_counted_both_ways() -> None:
+    async def main() -> None:
+        with links(3) as [(a, ra), (b, rb), (c, rc)]:
+            assert await until(lambda: ra.alive() == {"a1", "a2"} and rb.alive() == {"a0", "a2"})
+            payload = encoded("a0", 7)
+            a.put(landmark_key(SWARM, "a0", 7), payload)
+            assert await until(lambda: len(rb.landmarks) == 1 and len(rc.landmarks) == 1)
+            got = rb.landmarks[0]
+            assert (got.key.agent, got.key.seq, got.payload) == ("a0", 7, payload)
+            assert got.message == descriptor("a0", 7)
+            a.put(digest_key(SWARM, "a0"), codec.encode(Digest(agent="a0", next_seq=8, held={"a0": 7}), KEY, swarm=SWARM))
+            assert await until(lambda: len(rc.digests) == 1)
+            assert rc.digests[0].message == Digest(agent="a0", next_seq=8, held={"a0": 7})
+            await asyncio.sleep(0.2)
+            assert ra.landmarks == [] and ra.digests == []
+            sent, heard = a.traffic()[KeyKind.LANDMARK], b.traffic()[KeyKind.LANDMARK]
+            assert (sent.msgs_out, sent.bytes_out) == (1, len(payload)) == (heard.msgs_in, heard.bytes_in)
+
+    asyncio.run(main())
+
+
+def test_a_directed_sync_get_is_answered_only_by_its_target() -> None:
+    async def main() -> None:
+        with links(3) as [(a, ra), (b, _), (c, _)]:
+            serve_b, serve_c = sync_server("a1", range(10)), sync_server("a1", range(10))
+            b.serve(KeyKind.SYNC, serve_b)
+            c.serve(KeyKind.SYNC, serve_c)
+            assert await until(lambda: ra.alive() == {"a1", "a2"})
+            request = codec.encode(
+                SyncRequest(requester="a0", origin="a1", ranges=({"first": 2, "last": 4}, {"first": 8, "last": 20})),
+                KEY, swarm=SWARM,
+            )
+            replies: list[Received] = []
+            for _ in range(20):  # the queryable's declaration may still be on its way: bounded retries
+                replies = await a.fetch("a1", request, timeout=2.0)
+                if replies:
+                    break
+                await asyncio.sleep(0.05)
+            assert sorted(r.key.seq for r in replies if r.key.seq is not None) == [2, 3, 4, 8, 9]
+            assert all(r.message == descriptor("a1", r.key.seq or 0) for r in replies)
+            assert serve_b.served >= 1 and serve_c.served == 0  # type: ignore[attr-defined]
+            assert a.traffic()[KeyKind.SYNC].bytes_in == sum(len(r.payload) for r in replies)
+            assert b.traffic()[KeyKind.SYNC].msgs_out == 5
+
+    asyncio.run(main())
+
+
+def test_a_peer_that_goes_away_is_seen_by_liveliness() -> None:
+    async def main() -> None:
+        with links(2) as [(a, ra), (b, rb)]:
+            assert await until(lambda: "a1" in ra.alive())
+            b.close()
+            assert await until(lambda: "a1" not in ra.alive())
+            assert ("a1", False) in ra.peers
+
+    asyncio.run(main())
+
+
+def test_garbage_and_forged_payloads_are_counted_per_reason_and_peer_and_logged_once(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    async def main() -> None:
+        port, ra = free_port(), Recorder()
+        with ZenohLink(build_config(loopback_settings(port)), SWARM, "a0", decode, ra) as a:
+            with zenoh.open(build_config(loopback_settings(free_port(), [port]))) as rogue:
+                token = rogue.liveliness().declare_token(f"swarm/{SWARM}/alive/rogue")
+                assert await until(lambda: "rogue" in ra.alive())
+                for seq in range(20):
+                    rogue.put(landmark_key(SWARM, "rogue", seq), b"\x00garbage" * seq)
+                rogue.put(landmark_key(SWARM, "rogue", 99), encoded("rogue", 99, key=OTHER_KEY))
+                rogue.put(landmark_key(SWARM, "rogue", 98), encoded("rogue", 97))
+                rogue.put(digest_key(SWARM, "rogue"), b"\x93\x01\x02")
+                rogue.put(f"swarm/{SWARM}/lm/rogue/not-a-seq", encoded("rogue", 1))
+                rogue.put(landmark_key(SWARM, "rogue", 5000), encoded("rogue", 5000))
+                assert await until(lambda: sum(a.rejections().values()) >= 24 and len(ra.landmarks) == 1)
+                token.undeclare()
+        reasons = a.rejections()
+        assert reasons["bad_mac"] == 1 and reasons["key_mismatch"] == 1 and reasons["bad_key"] == 1
+        assert reasons["malformed"] + reasons["too_large"] >= 20
+        assert a.rejected_by_peer[("rogue", "bad_mac")] == 1
+        assert [r.key.seq for r in ra.landmarks] == [5000]  # the one honest message got through
+        warnings = [r for r in caplog.records if "peer=rogue" in r.getMessage()]
+        assert len(warnings) == 1
+
+    caplog.set_level(logging.WARNING, logger="drone_agent.runtime.zenoh_link")
+    asyncio.run(main())
+
+
+def test_a_burst_of_samples_wakes_the_loop_once_per_batch_not_once_per_sample() -> None:
+    async def main() -> None:
+        with links(2) as [(a, _), (b, rb)]:
+            assert await until(lambda: len(rb.peers) >= 1)
+            payloads = [encoded("a0", seq) for seq in range(300)]
+            for seq, payload in enumerate(payloads):
+                a.put(landmark_key(SWARM, "a0", seq), payload)
+            assert await until(lambda: len(rb.landmarks) == 300)
+            assert [r.key.seq for r in rb.landmarks] == list(range(300))
+            assert b.wakeups < 300
+
+    asyncio.run(main())
+
+
+def test_our_own_misuse_raises() -> None:
+    async def main() -> None:
+        with links(1) as [(a, _)]:
+            with pytest.raises(ValueError):
+                a.serve(KeyKind.DIGEST, lambda q: [])
+            a.serve(KeyKind.STATUS, lambda q: [])
+            with pytest.raises(ValueError):
+                a.serve(KeyKind.STATUS, lambda q: [])
+        with pytest.raises(RuntimeError):
+            a.put(landmark_key(SWARM, "a0", 1), b"x")
+
+    asyncio.run(main())
+
+
+# --- across processes -------------------------------------------------------------------------
+
+CHILD_LANDMARKS = 5
+
+
+def _child(agent: str, listen: int, connect: int) -> None:
+    """A peer in its own process: serve sync for its own landmarks, put them once the parent is up."""
+
+    async def main() -> None:
+        recorder = Recorder()
+        settings = loopback_settings(listen, [connect])
+        with ZenohLink(build_config(settings), SWARM, agent, decode, recorder) as link:
+            link.serve(KeyKind.SYNC, sync_server(agent, range(CHILD_LANDMARKS)))
+            if not await until(lambda: "parent" in recorder.alive(), attempts=2000):
+                return
+            for seq in range(CHILD_LANDMARKS):
+                link.put(landmark_key(SWARM, agent, seq), encoded(agent, seq))
+            print("ready", flush=True)
+            await until(lambda: "parent" not in recorder.alive(), attempts=3000)
+
+    asyncio.run(main())
+
+
+@contextmanager
+def child_process(agent: str, connect: int) -> Iterator[subprocess.Popen[str]]:
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    command = [sys.executable, __file__, agent, str(free_port()), str(connect)]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        yield process
+    finally:
+        if process.poll() is None:
+            os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+        if process.stdout is not None:
+            process.stdout.close()
+
+
+def test_peers_in_separate_processes_put_answer_directed_syncs_and_vanish_on_sigkill() -> None:
+    async def main() -> None:
+        port = free_port()
+        recorder = Recorder()
+        with ZenohLink(build_config(loopback_settings(port)), SWARM, "parent", decode, recorder) as link:
+            with child_process("c1", port) as first, child_process("c2", port) as second:
+                assert await until(lambda: recorder.alive() == {"c1", "c2"}, attempts=3000)
+                assert await until(lambda: len(recorder.landmarks) == 2 * CHILD_LANDMARKS, attempts=1000)
+                assert {(r.key.agent, r.key.seq) for r in recorder.landmarks} == {
+                    (c, s) for c in ("c1", "c2") for s in range(CHILD_LANDMARKS)
+                }
+                request = codec.encode(
+                    SyncRequest(requester="parent", origin="c2", ranges=({"first": 0, "last": 99},)),
+                    KEY, swarm=SWARM,
+                )
+                replies = await link.fetch("c2", request, timeout=2.0)
+                assert sorted((r.key.agent, r.key.seq) for r in replies) == [("c2", s) for s in range(5)]
+                # c1 holds none of c2's landmarks: asked for them, it answers with nothing.
+                assert await link.fetch("c1", request, timeout=2.0) == []
+                os.kill(first.pid, signal.SIGKILL)
+                assert await until(lambda: recorder.alive() == {"c2"}, attempts=1000)
+                assert second.poll() is None
+
+    asyncio.run(main())
+
+
+if __name__ == "__main__":
+    _child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
