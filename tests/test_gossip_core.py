@@ -242,3 +242,18 @@ def test_no_peer_input_raises(peer: object, vector: object, ranges: object, seq:
     core.peer_down(peer, 2.0)  # type: ignore[arg-type]
     core.handle_timer(100.0)
     assert isinstance(core.version_vector(), Mapping)
+
+
+def test_a_fetch_never_asks_more_ranges_than_a_sync_query_may_carry() -> None:
+    config = GossipConfig(max_sync_ranges=3)
+    core = GossipCore("me", random.Random(17), 0.0, config)
+    for seq in range(0, 40, 2):  # every other seq held: 20 one-seq gaps
+        core.restore("x", seq, b"p")
+    core.peer_up("p", 0.0)
+    core.receive_digest("p", {"x": 40}, 0.0)
+    (fetch,) = [a for a in _drain(core) if isinstance(a, Fetch)]
+    assert fetch.ranges == ((1, 1), (3, 3), (5, 5))
+    for seq in (1, 3, 5):
+        core.receive_landmark("x", seq, b"p", 0.1)
+    (following,) = [a for a in _drain(core) if isinstance(a, Fetch)]
+    assert following.ranges == ((7, 7), (9, 9), (11, 11))

@@ -27,7 +27,7 @@ class GossipConfig:
     fetch_timeout: float = 3.0
     max_fetch_items: int = 256
     max_sync_items: int = 256
-    max_sync_ranges: int = 64
+    max_sync_ranges: int = 64  # per query, asked or served (protocol's MAX_SYNC_RANGES)
     max_digest_origins: int = 4096
 
     def __post_init__(self) -> None:
@@ -286,9 +286,10 @@ class GossipCore:
                 return
             candidates.remove(avoided)
         peer = self._rng.choice(candidates)
-        wanted = [s for s in missing if s <= offers[peer]]
+        ranges = to_ranges(s for s in missing if s <= offers[peer])[: self.config.max_sync_ranges]
+        wanted = [s for s in missing if any(lo <= s <= hi for lo, hi in ranges)]
         self._pending[origin] = _PendingFetch(peer, frozenset(wanted), now + self.config.fetch_timeout)
-        self._actions.append(Fetch(peer, origin, to_ranges(wanted)))
+        self._actions.append(Fetch(peer, origin, ranges))
         self.counters["out.fetch"] += 1
         self.counters["out.fetch_seqs"] += len(wanted)
 

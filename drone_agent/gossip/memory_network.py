@@ -14,24 +14,27 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-import msgpack
-
 from drone_agent.gossip.actions import Fetch, Publish, SendDigest
 from drone_agent.gossip.core import GossipConfig, GossipCore
+from protocol import codec
+from protocol.models import Digest, SeqRange, SyncRequest
 
-# Envelope bytes the protocol adds around a digest or fetch body: version, kind, sender, 32-byte MAC.
-ENVELOPE_OVERHEAD = 48
-REPLY_ITEM_OVERHEAD = 8  # per reply: its seq and framing; the key is aliased by Zenoh
-
-
-def estimated_digest_bytes(agent: str, version_vector: dict[str, int]) -> int:
-    """Wire size of a digest: the msgpack'ed version vector in its envelope."""
-    return len(msgpack.packb([agent, version_vector])) + ENVELOPE_OVERHEAD
+# Sizes are those of the real envelopes (protocol/codec.py), signed with a throw-away key.
+_SIZE_SWARM = "alpha"
+_SIZE_KEY = bytes(32)
 
 
-def estimated_fetch_bytes(fetch: Fetch) -> int:
-    """Wire size of a directed sync query: origin and ranges in an envelope."""
-    return len(msgpack.packb([fetch.origin, [list(r) for r in fetch.ranges]])) + ENVELOPE_OVERHEAD
+def digest_wire_bytes(agent: str, version_vector: dict[str, int]) -> int:
+    """Bytes of the Digest envelope an agent puts for this version vector."""
+    digest = Digest(agent=agent, next_seq=version_vector.get(agent, -1) + 1, held=version_vector)
+    return len(codec.encode(digest, _SIZE_KEY, swarm=_SIZE_SWARM))
+
+
+def fetch_wire_bytes(agent: str, fetch: Fetch) -> int:
+    """Bytes of the SyncRequest envelope a Fetch becomes (replies are the descriptors, byte for byte)."""
+    ranges = tuple(SeqRange(first=lo, last=hi) for lo, hi in fetch.ranges)
+    request = SyncRequest(requester=agent, origin=fetch.origin, ranges=ranges)
+    return len(codec.encode(request, _SIZE_KEY, swarm=_SIZE_SWARM))
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,7 +79,7 @@ class MemoryNetwork:
         rng: random.Random,
         link: LinkModel | None = None,
         config: GossipConfig | None = None,
-        digest_bytes: Callable[[str, dict[str, int]], int] = estimated_digest_bytes,
+        digest_bytes: Callable[[str, dict[str, int]], int] = digest_wire_bytes,
     ) -> None:
         self.now = 0.0
         self.traffic = Traffic()
@@ -272,7 +275,7 @@ class MemoryNetwork:
 
     def _send_fetch(self, src: str, fetch: Fetch) -> None:
         """A get on the peer's sync queryable: replies come back over the link, then the get ends."""
-        self.traffic.add("fetch", estimated_fetch_bytes(fetch))
+        self.traffic.add("fetch", fetch_wire_bytes(src, fetch))
 
         def finished(core: GossipCore) -> None:
             core.fetch_finished(fetch.peer, fetch.origin, self.now)
@@ -284,7 +287,7 @@ class MemoryNetwork:
         def serve(server: GossipCore) -> None:
             items = server.serve_sync(fetch.origin, fetch.ranges)
             for _, payload in items:
-                self.traffic.add("fetch_reply", len(payload) + REPLY_ITEM_OVERHEAD)
+                self.traffic.add("fetch_reply", len(payload))
 
             def receive(core: GossipCore) -> None:
                 for seq, payload in items:
