@@ -166,6 +166,26 @@ def test_udp_stream_has_the_promised_messages_rates_and_frame() -> None:
         assert abs(wrap_angle(msg.yaw + start.yaw_rad - pose.yaw)) < 0.01
 
 
+def test_autopilot_keeps_streaming_while_nobody_listens_and_a_late_receiver_hears_it() -> None:
+    model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), AutopilotNoise(), np.random.default_rng(0),
+                                  60.0)
+    port = _free_udp_port()
+    stop = threading.Event()
+    autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=3)
+    autopilot.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while autopilot.sent["ATTITUDE"] < 10 and time.monotonic() < deadline:
+            stop.wait(0.05)  # nobody is bound: datagrams are lost, ICMP errors must not kill the thread
+        assert autopilot.sent["ATTITUDE"] >= 10 and autopilot.thread.is_alive()
+        heard = _collect(port, 1.0)
+    finally:
+        stop.set()
+        autopilot.join(5.0)
+    assert not autopilot.thread.is_alive()
+    assert {"ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU"} <= {m.get_type() for m in heard}
+
+
 def test_autopilot_rejects_bad_settings() -> None:
     model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), SILENT, np.random.default_rng(0), 10.0)
     with pytest.raises(ValueError):

@@ -1,15 +1,18 @@
-"""Benchmark the simulated hardware: world generation, nadir rendering and true-pose evaluation, on one core.
+"""Benchmark the simulated hardware: world generation, nadir rendering, true poses and a fake autopilot.
 
 Prints ms per rendered frame against a plain 640x480 BGR copy measured in the same run, the cost of one
 true pose (what each telemetry tick pays), and the anonymous memory before/after rendering from the
-memmap (it stays flat: the world is shared page cache, never copied).
+memmap (it stays flat: the world is shared page cache, never copied), and one fake autopilot's CPU per
+second of streaming against the bare cost of packing and sending MAVLink.
     PYTHONPATH=. .venv/bin/python tools/bench_render.py --agents 50 --frames 300
 """
 from __future__ import annotations
 
 import argparse
 import math
+import socket
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -17,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tools.swarm_sim.autopilot import FakeAutopilot, TelemetryModel, mavutil
+from tools.swarm_sim.fleet import DronePlan, plan_fleet
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, render
 from tools.swarm_sim.routes import assign_routes
@@ -40,6 +45,33 @@ def _per_call_ms(func: Callable[[int], object], repeats: int) -> float:
     for i in range(repeats):
         func(i)
     return (time.perf_counter() - start) / repeats * 1e3
+
+
+def _autopilot_cpu(plan: DronePlan, seconds: float) -> tuple[float, int, float]:
+    """(CPU ms per streamed second, messages sent, CPU us per bare heartbeat_send) for one fake autopilot.
+
+    It streams to a free loopback port nobody reads, the baseline is the bare MAVLink pack-and-send cost.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = int(probe.getsockname()[1])
+    stop = threading.Event()
+    autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{port}", stop)
+    cpu0 = time.process_time()
+    autopilot.start()
+    stop.wait(seconds)
+    stop.set()
+    autopilot.join(5.0)
+    cpu_ms_per_s = (time.process_time() - cpu0) / seconds * 1e3
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}")
+    try:
+        cpu0 = time.process_time()
+        for _ in range(2000):
+            link.mav.heartbeat_send(**TelemetryModel.heartbeat())
+        bare_us = (time.process_time() - cpu0) / 2000 * 1e6
+    finally:
+        link.close()
+    return cpu_ms_per_s, sum(autopilot.sent.values()), bare_us
 
 
 def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
@@ -72,6 +104,10 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
           f"({render_ms / copy_ms:.1f}x the copy, {1e3 / render_ms:.0f} frames/s on one core)")
     print(f"true pose (route.pose_at): {pose_ms * 1e3:.0f} us/call")
     print(f"anonymous RSS before/after {frames} renders: {anon_before:.1f} / {anon_after:.1f} MiB")
+    cpu_ms, sent, bare_us = _autopilot_cpu(plan_fleet(agents, seed, 60.0)[0], seconds=3.0)
+    per_msg_us = cpu_ms * 3.0 * 1e3 / max(1, sent)
+    print(f"fake autopilot at default rates: {cpu_ms:.1f} ms CPU per second ({sent} messages in 3 s, "
+          f"{per_msg_us:.0f} us/message = {per_msg_us / bare_us:.1f}x a bare heartbeat_send of {bare_us:.0f} us)")
 
 
 if __name__ == "__main__":

@@ -72,10 +72,19 @@ class DriftWalk:
         increments = rng.normal(0.0, 1.0, size=(steps - 1, 3)) * sigma
         return cls(step_s, np.vstack([np.zeros(3), np.cumsum(increments, axis=0)]))
 
-    def at(self, t: float) -> np.ndarray:
-        """Drift (3,) at time t; zero before boot, held after the horizon."""
-        grid = np.arange(len(self.offsets)) * self.step_s
-        return np.array([np.interp(t, grid, self.offsets[:, axis]) for axis in range(3)])
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_rows", [tuple(float(v) for v in row) for row in self.offsets])
+
+    def at(self, t: float) -> tuple[float, float, float]:
+        """Drift (north, east, down) at time t, linearly interpolated; zero before boot, held after the horizon."""
+        rows = self._rows
+        position = max(0.0, t / self.step_s)
+        index = int(position)
+        if index >= len(rows) - 1:
+            return rows[-1]
+        frac = position - index
+        (a0, a1, a2), (b0, b1, b2) = rows[index], rows[index + 1]
+        return (a0 + (b0 - a0) * frac, a1 + (b1 - a1) * frac, a2 + (b2 - a2) * frac)
 
     def max_abs_between(self, t0: float, t1: float) -> float:
         """Largest horizontal drift magnitude over [t0, t1] (interpolation never exceeds the samples)."""
@@ -108,38 +117,44 @@ class TelemetryModel:
         return cls(route, start, noise, rng.normal(0.0, noise.accel_bias, 3), rng.normal(0.0, noise.gyro_bias, 3),
                    DriftWalk.create(rng, noise, horizon_s))
 
+    # The three message builders work on plain floats: 50 autopilots share two cores with their agents.
     def attitude(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
         """ATTITUDE fields: local yaw = world yaw - start yaw; roll, pitch and body rates are frame-free."""
-        t = pose.t
-        angles = np.array([pose.roll, pose.pitch, pose.yaw - self.start.yaw_rad])
-        angles += rng.normal(0.0, self.noise.attitude_noise, 3)
-        rates = pose.body_rates + rng.normal(0.0, self.noise.gyro_noise, 3)
-        return {"time_boot_ms": _boot_ms(t), "roll": float(angles[0]), "pitch": float(angles[1]),
-                "yaw": wrap_angle(float(angles[2])), "rollspeed": float(rates[0]),
-                "pitchspeed": float(rates[1]), "yawspeed": float(rates[2])}
+        n = rng.standard_normal(6).tolist()
+        sa, sg = self.noise.attitude_noise, self.noise.gyro_noise
+        p, q, r = pose.body_rates.tolist()
+        return {"time_boot_ms": _boot_ms(pose.t), "roll": pose.roll + sa * n[0], "pitch": pose.pitch + sa * n[1],
+                "yaw": wrap_angle(pose.yaw - self.start.yaw_rad + sa * n[2]), "rollspeed": p + sg * n[3],
+                "pitchspeed": q + sg * n[4], "yawspeed": r + sg * n[5]}
 
     def highres_imu(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
         """HIGHRES_IMU fields: body specific force and rates with bias and noise, baro altitude with drift."""
-        t = pose.t
-        acc = pose.specific_force_body + self.accel_bias + rng.normal(0.0, self.noise.accel_noise, 3)
-        gyro = pose.body_rates + self.gyro_bias + rng.normal(0.0, self.noise.gyro_noise, 3)
-        altitude = -float(pose.position[2]) - float(self.drift.at(t)[2])
-        return {"time_usec": int(round(t * 1e6)), "xacc": float(acc[0]), "yacc": float(acc[1]),
-                "zacc": float(acc[2]), "xgyro": float(gyro[0]), "ygyro": float(gyro[1]), "zgyro": float(gyro[2]),
-                "xmag": 0.0, "ymag": 0.0, "zmag": 0.0,
+        n = rng.standard_normal(6).tolist()
+        sa, sg = self.noise.accel_noise, self.noise.gyro_noise
+        fx, fy, fz = pose.specific_force_body.tolist()
+        bx, by, bz = self.accel_bias.tolist()
+        p, q, r = pose.body_rates.tolist()
+        gx, gy, gz = self.gyro_bias.tolist()
+        altitude = -float(pose.position[2]) - self.drift.at(pose.t)[2]
+        return {"time_usec": int(round(pose.t * 1e6)), "xacc": fx + bx + sa * n[0], "yacc": fy + by + sa * n[1],
+                "zacc": fz + bz + sa * n[2], "xgyro": p + gx + sg * n[3], "ygyro": q + gy + sg * n[4],
+                "zgyro": r + gz + sg * n[5], "xmag": 0.0, "ymag": 0.0, "zmag": 0.0,
                 "abs_pressure": SEA_LEVEL_HPA * (1 - 2.25577e-5 * altitude) ** 5.25588,
                 "diff_pressure": 0.0, "pressure_alt": altitude, "temperature": 20.0,
                 "fields_updated": IMU_FIELDS_UPDATED}
 
     def local_position_ned(self, pose: TruePose, rng: np.random.Generator) -> dict[str, Any]:
-        """LOCAL_POSITION_NED fields: the true position in the start frame plus drift and noise."""
-        t = pose.t
-        position = self.start.to_local(pose.position) + self.drift.at(t)
-        position += rng.normal(0.0, self.noise.position_noise, 3)
-        velocity = self.start.rotate_to_local(pose.velocity) + rng.normal(0.0, self.noise.velocity_noise, 3)
-        return {"time_boot_ms": _boot_ms(t), "x": float(position[0]), "y": float(position[1]),
-                "z": float(position[2]), "vx": float(velocity[0]), "vy": float(velocity[1]),
-                "vz": float(velocity[2])}
+        """LOCAL_POSITION_NED fields: the true position in the start frame (R(yaw)^T (p - origin)), drift, noise."""
+        n = rng.standard_normal(6).tolist()
+        sp, sv = self.noise.position_noise, self.noise.velocity_noise
+        c, s = math.cos(self.start.yaw_rad), math.sin(self.start.yaw_rad)
+        pn, pe, pd = pose.position.tolist()
+        vn, ve, vd = pose.velocity.tolist()
+        dn, de = pn - self.start.north_m, pe - self.start.east_m
+        drift_n, drift_e, drift_d = self.drift.at(pose.t)
+        return {"time_boot_ms": _boot_ms(pose.t), "x": c * dn + s * de + drift_n + sp * n[0],
+                "y": -s * dn + c * de + drift_e + sp * n[1], "z": pd + drift_d + sp * n[2],
+                "vx": c * vn + s * ve + sv * n[3], "vy": -s * vn + c * ve + sv * n[4], "vz": vd + sv * n[5]}
 
     @staticmethod
     def heartbeat() -> dict[str, Any]:

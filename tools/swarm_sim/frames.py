@@ -62,10 +62,3 @@ class StartFrame:
         out = pts.copy()
         out[..., :2] = pts[..., :2] @ rotation_2d(self.yaw_rad).T + self.origin
         return out
-
-    def rotate_to_local(self, world_vector: np.ndarray) -> np.ndarray:
-        """A free vector (velocity, acceleration) from world into this frame's axes."""
-        vec = np.asarray(world_vector, dtype=np.float64)
-        out = vec.copy()
-        out[..., :2] = vec[..., :2] @ rotation_2d(self.yaw_rad)
-        return out

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned, wrap_angle
+from tools.swarm_sim.frames import GRAVITY_NED, wrap_angle
 from tools.swarm_sim.layout import AreaLayout, DroneArea
 
 ROUTE_KINDS = ("lawnmower", "loop", "random")
@@ -136,10 +136,10 @@ class Route:
         sr, cr = math.sin(roll), math.cos(roll)
         sp, cp = math.sin(pitch), math.cos(pitch)
         rates = np.array([d_roll - d_yaw * sp, d_pitch * cr + d_yaw * sr * cp, -d_pitch * sr + d_yaw * cr * cp])
-        acceleration = np.array([a_n, a_e, 0.0])
-        force_body = body_to_ned(roll, pitch, yaw).T @ (acceleration - GRAVITY_NED)
-        return TruePose(t, np.array([p_n, p_e, -self.altitude_m]), np.array([v_n, v_e, 0.0]), acceleration,
-                        roll, pitch, yaw, rates, force_body)
+        # The attitude puts body z along -(a - g), so the accelerometer feels thrust only: (0, 0, -|a - g|).
+        thrust = math.sqrt(a_n * a_n + a_e * a_e + float(GRAVITY_NED[2]) ** 2)
+        return TruePose(t, np.array([p_n, p_e, -self.altitude_m]), np.array([v_n, v_e, 0.0]),
+                        np.array([a_n, a_e, 0.0]), roll, pitch, yaw, rates, np.array([0.0, 0.0, -thrust]))
 
 
 def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: float,
