@@ -83,6 +83,11 @@ class GossipCore:
         return frozenset((o, s) for o, seqs in self._held.items() for s in seqs)
 
     @property
+    def peers(self) -> frozenset[str]:
+        """Peers currently known to be up (liveliness, or a digest heard from them)."""
+        return frozenset(self._up)
+
+    @property
     def fetches_in_flight(self) -> int:
         """Fetches asked and not yet answered, failed or timed out."""
         return len(self._pending)

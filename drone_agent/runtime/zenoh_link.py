@@ -259,19 +259,22 @@ class ZenohLink:
                 self._wake_pending = False
 
     def _blocking_get(self, selector: str, payload: bytes | None, timeout: float) -> list[tuple[str, bytes]]:
-        replies = self._require_session().get(
-            selector,
-            payload=payload,
-            target=zenoh.QueryTarget.ALL,
-            consolidation=zenoh.ConsolidationMode.NONE,
-            accept_replies=zenoh.ReplyKeyExpr.ANY,
-            timeout=timeout,
-        )
         out: list[tuple[str, bytes]] = []
-        for reply in replies:
-            sample = reply.ok
-            if sample is not None and len(out) < self._max_replies:
-                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        try:
+            replies = self._require_session().get(
+                selector,
+                payload=payload,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                accept_replies=zenoh.ReplyKeyExpr.ANY,
+                timeout=timeout,
+            )
+            for reply in replies:
+                sample = reply.ok
+                if sample is not None and len(out) < self._max_replies:
+                    out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        except zenoh.ZError as error:  # e.g. the session closed mid-query: what came is kept
+            LOG.info("get %s ended early: %s", selector, error)
         return out
 
     # --- the loop thread ----------------------------------------------------------------------

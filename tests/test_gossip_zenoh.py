@@ -1,0 +1,87 @@
+"""GossipCore + GossipDriver + ZenohLink over real Zenoh on 127.0.0.1: a late joiner and a restarted
+agent catch up through Trickle digests and directed sync gets, with real protocol envelopes."""
+from __future__ import annotations
+
+import asyncio
+import random
+from collections.abc import Callable
+
+from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
+from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.runtime.zenoh_config import build_config, loopback_settings
+from drone_agent.runtime.zenoh_link import Received, ZenohLink
+from protocol import codec
+from protocol.keys import KeyKind
+from protocol.models import LandmarkDescriptor, Message
+from test_zenoh_link import KEY, SWARM, decode, encoded, free_port
+
+FAST = GossipConfig(trickle=TrickleParams(imin=0.2, imax=1.6, k=1), fetch_timeout=1.5)
+
+
+def encode(message: Message) -> bytes:
+    return codec.encode(message, KEY, swarm=SWARM)
+
+
+class Agent:
+    """Just enough of an agent: a core, its driver and its link; new landmarks kept in a dict (its 'state')."""
+
+    def __init__(self, name: str, port: int, seed_port: int | None, held: dict[tuple[str, int], bytes]) -> None:
+        self.name = name
+        self.state = dict(held)
+        core = GossipCore(name, random.Random(name), asyncio.get_running_loop().time(), FAST)
+        for (origin, seq), payload in sorted(held.items()):
+            core.restore(origin, seq, payload)
+        self.driver = GossipDriver(core, SWARM, encode, self._keep, query_timeout=1.0)
+        settings = loopback_settings(port, [] if seed_port is None else [seed_port])
+        self.link = ZenohLink(build_config(settings), SWARM, name, decode, self.driver)
+
+    def _keep(self, received: Received) -> None:
+        assert isinstance(received.message, LandmarkDescriptor)
+        self.state[(received.key.agent, received.key.seq or 0)] = received.payload
+
+    def __enter__(self) -> "Agent":
+        self.link.open()
+        self.driver.attach(self.link)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.driver.stop()
+        self.link.close()
+
+    def make(self, seq: int) -> None:
+        payload = encoded(self.name, seq)
+        self.state[(self.name, seq)] = payload  # committed first, then published
+        self.driver.add_local(seq, payload)
+
+
+async def until(predicate: Callable[[], bool], attempts: int = 1000) -> bool:
+    for _ in range(attempts):  # at most 10 s
+        if predicate():
+            return True
+        await asyncio.sleep(0.01)
+    return predicate()
+
+
+def test_a_late_joiner_and_a_restarted_agent_catch_up_through_digests_and_directed_syncs() -> None:
+    async def main() -> None:
+        seed = free_port()
+        with Agent("g0", seed, None, {}) as g0, Agent("g1", free_port(), seed, {}) as g1:
+            assert await until(lambda: "g1" in g0.driver.core.peers and "g0" in g1.driver.core.peers)
+            for seq in range(4):
+                g0.make(seq)
+                g1.make(seq)
+            assert await until(lambda: len(g0.state) == len(g1.state) == 8)
+            puts_before = g0.link.traffic()[KeyKind.LANDMARK].msgs_out
+            with Agent("g2", free_port(), seed, {}) as g2:
+                assert await until(lambda: g2.state == g0.state)
+                assert g2.link.traffic()[KeyKind.SYNC].bytes_in >= sum(len(p) for p in g0.state.values())
+                assert g0.link.traffic()[KeyKind.LANDMARK].msgs_out == puts_before  # nothing re-put
+                kept = dict(g2.state)
+            for seq in range(4, 6):
+                g0.make(seq)  # made while g2 is down
+            with Agent("g2", free_port(), seed, kept) as again:
+                assert await until(lambda: again.state == g0.state == g1.state)
+                assert again.driver.core.counters["in.landmark"] == 2  # only what it missed
+                assert again.driver.core.version_vector() == {"g0": 5, "g1": 3}
+
+    asyncio.run(main())
