@@ -167,6 +167,21 @@ def test_level_camera_puts_a_marker_where_the_pinhole_model_says(
     assert np.allclose(_red_centroid(frame), expected, atol=0.5)
 
 
+@pytest.mark.parametrize(("roll_deg", "pitch_deg", "yaw_deg", "expected_offset_ne"), [
+    (0.0, 10.0, 0.0, (1.0, 0.0)),     # nose up, facing north: the belly and the camera turn forward (north)
+    (10.0, 0.0, 0.0, (0.0, -1.0)),    # right wing down: the belly and the camera turn left (west)
+    (0.0, -10.0, 90.0, (0.0, -1.0)),  # nose down, facing east (accelerating): looks back (west)
+])
+def test_attitude_moves_the_image_centre_the_way_a_body_fixed_camera_does(
+        roll_deg: float, pitch_deg: float, yaw_deg: float, expected_offset_ne: tuple[float, float]) -> None:
+    camera = Camera.from_hfov(640, 480, 70.0)
+    drone = np.array([200.0, 200.0, -80.0])
+    centre = pixel_to_ground(camera, drone, math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg),
+                             np.array([camera.cx, camera.cy]))
+    expected = drone[:2] + 80.0 * math.tan(math.radians(10.0)) * np.array(expected_offset_ne)
+    assert np.allclose(centre, expected, atol=1e-9)
+
+
 def test_tilted_camera_renders_the_marker_at_its_projection() -> None:
     mark = (215.0, 190.0)
     world, info = _marker_world(mark)
