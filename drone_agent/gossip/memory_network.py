@@ -255,23 +255,22 @@ class MemoryNetwork:
             self._schedule(max(when, self.now), fire)
 
     def _send_publish(self, src: str, publish: Publish) -> None:
+        def receive(core: GossipCore) -> None:
+            core.receive_landmark(publish.origin, publish.seq, publish.payload, self.now)
+
         for peer in self._reachable_from(src):
             self.traffic.add("publish", len(publish.payload))
-            if self._rng.random() < self._link.publish_loss:
-                continue
-            self._deliver(
-                src, peer, self._delay(src, peer),
-                lambda core, p=publish: core.receive_landmark(p.origin, p.seq, p.payload, self.now),
-            )
+            if self._rng.random() >= self._link.publish_loss:
+                self._deliver(src, peer, self._delay(src, peer), receive)
 
     def _send_digest(self, src: str, digest: SendDigest) -> None:
+        def receive(core: GossipCore) -> None:
+            core.receive_digest(src, digest.version_vector, self.now)
+
         size = self._digest_bytes(src, digest.version_vector)
         for peer in self._reachable_from(src):
             self.traffic.add("digest", size)
-            self._deliver(
-                src, peer, self._delay(src, peer),
-                lambda core, d=digest: core.receive_digest(src, d.version_vector, self.now),
-            )
+            self._deliver(src, peer, self._delay(src, peer), receive)
 
     def _send_fetch(self, src: str, fetch: Fetch) -> None:
         """A get on the peer's sync queryable: replies come back over the link, then the get ends."""

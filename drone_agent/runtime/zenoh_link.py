@@ -161,7 +161,7 @@ class ZenohLink:
                 item[1].drop()  # type: ignore[index]
         self._declared.clear()
         if session is not None:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]
 
     def _require_session(self) -> zenoh.Session:
         if self._session is None:
@@ -245,7 +245,7 @@ class ZenohLink:
             if len(self._inbox) >= self._inbox_limit:
                 self._inbox_dropped += 1
                 if isinstance(item, tuple) and isinstance(item[1], zenoh.Query):
-                    item[1].drop()
+                    item[1].drop()  # type: ignore[no-untyped-call]
                 return
             self._inbox.append((tag, item))
             if self._wake_pending:
@@ -334,7 +334,7 @@ class ZenohLink:
                 query.reply(reply_key, reply_payload)
                 self._count_out(kind, len(reply_payload))
         finally:
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]
 
     def _accept(self, key: str, payload: bytes, count: bool = False) -> Received | None:
         """Parse the key and decode the payload; a rejection is counted and logged, never raised."""
