@@ -85,7 +85,11 @@ def capture_frames(
 
 
 class CameraSource:
-    """Runs one camera source in a thread and exposes its frames as an async iterator."""
+    """Runs one camera source in a thread and exposes its frames as an async iterator.
+
+    `reader` replaces cv2 with any callable yielding (image, capture time), e.g. a simulated camera
+    behind the same hand-off, health and retry logic as a real one.
+    """
 
     def __init__(
         self,
@@ -97,8 +101,10 @@ class CameraSource:
         clock: Callable[[], float] = time.time,
         retry_initial_s: float = 0.5,
         retry_max_s: float = 10.0,
+        reader: Callable[[], Iterator[tuple[np.ndarray | None, float]]] | None = None,
     ) -> None:
         self.source = source
+        self._reader = reader
         self.live = is_live(source) if live is None else live
         self.fps = fps
         self.realtime = realtime
@@ -138,6 +144,8 @@ class CameraSource:
             yield frame
 
     def _open(self) -> Iterator[tuple[np.ndarray | None, float]]:
+        if self._reader is not None:
+            return self._reader()
         path = Path(str(self.source))
         if not self.live and path.is_dir():
             return folder_frames(path, self.fps)

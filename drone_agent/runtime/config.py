@@ -135,6 +135,7 @@ class CameraSection(_Section):
     intrinsics: Intrinsics | None = None
     hfov_deg: Annotated[float, Field(gt=1, lt=179)] = 90.0
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 85
+    realtime: bool = False  # a recorded source (file, folder) at recorded speed instead of flat out
 
     @model_validator(mode="after")
     def _principal_point_inside(self) -> CameraSection:
@@ -151,6 +152,7 @@ class MavlinkSection(_Section):
     connection: Annotated[str, Field(min_length=1)] = "udpin:0.0.0.0:14550"
     estimator: Literal["autopilot", "imu"] = "autopilot"
     silence_timeout_s: Seconds = 3.0
+    realtime: bool = False  # a .tlog at recorded speed instead of flat out
 
 
 class PerceptionSection(_Section):
@@ -512,6 +514,8 @@ def build_arg_parser(prog: str = "drone-agent") -> argparse.ArgumentParser:
     parser.add_argument("--config", type=Path, help="TOML configuration file")
     parser.add_argument("--print-config", nargs="?", const="toml", choices=["toml", "json"],
                         help="print the effective configuration and exit")
+    parser.add_argument("--exit-after-replay", action="store_true",
+                        help="stop once a recorded camera source (file, folder) has been replayed")
     parser.add_argument("--agent-id", help="agent.id: this drone's id ([a-z0-9_-], 1..32)")
     parser.add_argument("--swarm", help="agent.swarm: the swarm id")
     parser.add_argument("--key-file", help="agent.key_file: the swarm key (32+ bytes, not world-readable)")

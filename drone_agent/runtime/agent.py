@@ -1,0 +1,381 @@
+"""The drone agent: one asyncio loop wiring the sources, the landmark pipeline, state, gossip and the map.
+
+Data flow: camera frames + MAVLink poses -> LandmarkPipeline -> StateStore (committed first) ->
+GossipDriver (published) -> MapService. Peers' landmarks come back through the ZenohLink, are
+verified by the protocol codec, held by the gossip core, written to state in batches and mapped.
+Blocking work (SQLite commits, map rebuilds) runs off the loop; the loop only routes.
+"""
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import logging
+import os
+import random
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+
+from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
+from drone_agent.navigation.autopilot import AutopilotEstimator
+from drone_agent.navigation.dead_reckoning import DeadReckoning
+from drone_agent.navigation.geolocation import CameraIntrinsics
+from drone_agent.navigation.pose import PoseEstimator
+from drone_agent.perception.frames import Grid
+from drone_agent.runtime.camera_source import CameraHealth, CameraSource, Frame
+from drone_agent.runtime.config import AgentConfig
+from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.runtime.landmarks import LandmarkPipeline, Observation
+from drone_agent.runtime.map_service import MAP_SCHEME, MapResult, MapService, mapping_params
+from drone_agent.runtime.mavlink_source import LinkState, MavlinkSource
+from drone_agent.runtime.pose_feed import PoseFeed
+from drone_agent.runtime.sdnotify import Notifier, keep_watchdog
+from drone_agent.runtime.state import HeldLandmark, StateStore
+from drone_agent.runtime.zenoh_config import config_from_inserts
+from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
+from protocol import codec, models
+from protocol.auth import load_swarm_key
+from protocol.errors import ProtocolError
+from protocol.keys import KeyKind, image_key, landmark_key, map_key, parse_key, status_key
+
+log = logging.getLogger(__name__)
+
+PEER_FLUSH_S = 0.25
+REPLAY_POSE_WAIT_S = 30.0
+LIVE_POSE_WAIT_S = 0.5
+
+
+class FrameSource(Protocol):
+    """What the agent needs of a camera: CameraSource, or a simulator's camera behind the same face."""
+
+    live: bool
+    health: CameraHealth
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def frames(self) -> AsyncIterator[Frame]: ...
+
+
+def make_estimator(kind: str) -> PoseEstimator:
+    """The pose estimator the configuration names: the autopilot's own, or IMU dead reckoning."""
+    return AutopilotEstimator() if kind == "autopilot" else DeadReckoning()
+
+
+def wants_json(parameters: str) -> bool:
+    """True when a query asks for JSON (`?format=json`), for clients without our decoder."""
+    return "format=json" in parameters.split(";") or "format=json" in parameters.split("&")
+
+
+class Agent:
+    """One drone's agent. `run(stop)` returns when `stop` is set or the recorded sources have ended."""
+
+    def __init__(self, config: AgentConfig, *, camera: FrameSource | None = None,
+                 notifier: Notifier | None = None, exit_when_replayed: bool = False) -> None:
+        self.config = config
+        self.id = config.agent.id
+        self.swarm = config.agent.swarm
+        self.camera: FrameSource = camera or CameraSource(
+            config.camera.source, fps=config.camera.fps, realtime=config.camera.realtime
+        )
+        self.notifier = notifier or Notifier()
+        self.exit_when_replayed = exit_when_replayed
+        perception = config.perception
+        intrinsics = config.camera.intrinsics
+        self.pipeline = LandmarkPipeline(
+            grid=Grid(perception.grid, perception.grid, perception.sub_grid, perception.sub_grid),
+            k_sigma=perception.k_sigma,
+            warmup=perception.warmup_frames,
+            duplicate_threshold=perception.duplicate_threshold,
+            camera=None if intrinsics is None else CameraIntrinsics(intrinsics.fx, intrinsics.fy,
+                                                                    intrinsics.cx, intrinsics.cy),
+            hfov_deg=config.camera.hfov_deg,
+            scheme=MAP_SCHEME,
+        )
+        replay = not self.camera.live
+        self.poses = PoseFeed(make_estimator(config.mavlink.estimator), capacity=1 << 17 if replay else 4096)
+        self.map = MapService(self.id, mapping_params(config.mapping), config.mapping.rebuild_interval_s,
+                              self._map_built)
+        self.own_landmarks = 0
+        self.peer_landmarks = 0
+        self._key = b""
+        self._store: StateStore | None = None
+        self._driver: GossipDriver | None = None
+        self._link: ZenohLink | None = None
+        self._mavlink: MavlinkSource | None = None
+        self._pending_peers: list[HeldLandmark] = []
+        self._poses_changed = asyncio.Condition()
+        self._started_at = 0.0
+
+    # --- the run ------------------------------------------------------------------------------
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """Open state, the Zenoh session and the sources; route events until `stop` is set."""
+        loop = asyncio.get_running_loop()
+        self._started_at = loop.time()
+        self._key = load_swarm_key(self.config.agent.key_file)
+        zenoh_config = config_from_inserts(self.config.zenoh.json5_inserts(), self.config.zenoh.config_file)
+        store = StateStore(Path(self.config.agent.state_dir), self.id, self.swarm)
+        self._store = store
+        try:
+            core = GossipCore(self.id, random.Random(_seed(self.id)), loop.time(), self._gossip_config())
+            driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark)
+            self._driver = driver
+            self._restore(store, core)
+            with ZenohLink(zenoh_config, self.swarm, self.id, self._decode, driver) as link:
+                self._link = link
+                driver.attach(link)
+                link.serve(KeyKind.STATUS, self._serve_status)
+                link.serve(KeyKind.MAP, self._serve_map)
+                link.serve(KeyKind.IMAGE, self._serve_image)
+                await self._run_sources(stop, loop)
+                driver.stop()
+                self._link = None
+            await self._flush_peers()
+        finally:
+            store.close()
+            self._store = None
+
+    async def _run_sources(self, stop: asyncio.Event, loop: asyncio.AbstractEventLoop) -> None:
+        mavlink = MavlinkSource(self.config.mavlink.connection, loop, self._mavlink_batch,
+                                silence_s=self.config.mavlink.silence_timeout_s,
+                                reconnect_after_s=max(10.0, self.config.mavlink.silence_timeout_s),
+                                replay_speed=1.0 if self.config.mavlink.realtime else None)
+        self._mavlink = mavlink
+        mavlink.start()
+        self.camera.start()
+        self.notifier.ready(f"agent {self.id} in swarm {self.swarm}")
+        log.info("agent started id=%s swarm=%s own=%d peers=%d", self.id, self.swarm,
+                 self.own_landmarks, self.peer_landmarks)
+        tasks = [
+            asyncio.create_task(self._frames(stop), name="frames"),
+            asyncio.create_task(self.map.run(stop), name="map"),
+            asyncio.create_task(self._flush_peers_forever(stop), name="state"),
+            asyncio.create_task(keep_watchdog(self.notifier, stop), name="watchdog"),
+        ]
+        try:
+            await stop.wait()
+        finally:
+            self.notifier.stopping(f"agent {self.id} stopping")
+            stop.set()
+            self.camera.stop()
+            mavlink.stop()
+            for task in tasks:
+                task.cancel()
+            results = await asyncio.gather(*tasks, return_exceptions=True)
+            for task, result in zip(tasks, results):
+                if isinstance(result, Exception):
+                    log.error("task %s failed: %r", task.get_name(), result)
+            log.info("agent stopped id=%s own=%d peers=%d", self.id, self.own_landmarks, self.peer_landmarks)
+
+    def _gossip_config(self) -> GossipConfig:
+        section = self.config.gossip
+        return GossipConfig(trickle=TrickleParams(imin=section.digest_min_interval_s,
+                                                  imax=section.digest_max_interval_s),
+                            fetch_timeout=section.fetch_timeout_s)
+
+    def _restore(self, store: StateStore, core: GossipCore) -> None:
+        """Everything held before a restart goes back into gossip and the map, nothing re-published."""
+        for held in store.all_landmarks():
+            try:
+                descriptor = codec.decode(held.blob, self._key, swarm=self.swarm,
+                                          keyexpr=landmark_key(self.swarm, held.origin, held.seq))
+            except ProtocolError as error:
+                log.error("state holds an unreadable landmark %s/%d: %s", held.origin, held.seq, error)
+                continue
+            assert isinstance(descriptor, models.LandmarkDescriptor)
+            core.restore(held.origin, held.seq, held.blob)
+            self.map.add(descriptor)
+            if held.origin == self.id:
+                self.own_landmarks += 1
+            else:
+                self.peer_landmarks += 1
+
+    # --- own landmarks ------------------------------------------------------------------------
+
+    async def _frames(self, stop: asyncio.Event) -> None:
+        """Every frame through the pipeline, paired with the pose at its capture time."""
+        wait_s = LIVE_POSE_WAIT_S if self.camera.live else REPLAY_POSE_WAIT_S
+        async for frame in self.camera.frames():
+            await self._wait_for_pose(frame.t, wait_s)
+            for observation in self.pipeline.process(frame.image, frame.t, self.poses.at):
+                await self._publish_own(observation)
+            if stop.is_set():
+                return
+        for observation in self.pipeline.finish(self.poses.at):
+            await self._publish_own(observation)
+        log.info("camera source ended: %s", self.camera.health.state)
+        if self.exit_when_replayed:
+            await self._settle()
+            stop.set()
+
+    async def _wait_for_pose(self, t: float, timeout: float) -> None:
+        """Hold a frame until the poses reach its time (bounded): a replayed log may lag the frames."""
+        def covered() -> bool:
+            span = self.poses.history.span()
+            finished = self._mavlink is not None and self._mavlink.finished
+            return finished or (span is not None and span[1] >= t)
+
+        async with self._poses_changed:
+            try:
+                await asyncio.wait_for(self._poses_changed.wait_for(covered), timeout)
+            except TimeoutError:
+                pass
+
+    def _mavlink_batch(self, messages: list[object]) -> None:
+        if self.poses.feed(messages):
+            asyncio.get_running_loop().create_task(self._notify_poses())
+
+    async def _notify_poses(self) -> None:
+        async with self._poses_changed:
+            self._poses_changed.notify_all()
+
+    async def _publish_own(self, observation: Observation) -> None:
+        """Number, encode and commit the landmark, then publish it: state first, so nothing is lost."""
+        store, driver = self._store, self._driver
+        assert store is not None and driver is not None
+        seq = await asyncio.to_thread(store.allocate_seq)
+        descriptor = models.LandmarkDescriptor(
+            origin=self.id, seq=seq, captured_at=max(0.0, observation.captured_at),
+            position=observation.position, sigma=observation.sigma, scheme=MAP_SCHEME,
+            histogram=observation.histogram.tobytes(), density=observation.density, has_image=True,
+        )
+        blob = self._encode(descriptor)
+        ok, jpeg = cv2.imencode(".jpg", observation.frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
+        await asyncio.to_thread(store.add_own, seq, blob, jpeg.tobytes() if ok else None)
+        driver.add_local(seq, blob)
+        self.map.add(descriptor)
+        self.own_landmarks += 1
+        log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, seq,
+                 observation.position[0], observation.position[1], observation.sigma)
+
+    async def _settle(self) -> None:
+        """After a replay: let the last map build finish before the run ends."""
+        while self.map.busy:
+            await asyncio.sleep(0.05)
+
+    # --- peers' landmarks ---------------------------------------------------------------------
+
+    def _peer_landmark(self, received: Received) -> None:
+        """A new peer landmark, verified and held by the core: queue it for state, add it to the map."""
+        descriptor = received.message
+        assert isinstance(descriptor, models.LandmarkDescriptor)
+        self._pending_peers.append(HeldLandmark(descriptor.origin, descriptor.seq, received.payload))
+        self.map.add(descriptor)
+        self.peer_landmarks += 1
+
+    async def _flush_peers_forever(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            await asyncio.sleep(PEER_FLUSH_S)
+            await self._flush_peers()
+
+    async def _flush_peers(self) -> None:
+        """Write the peers' landmarks received since the last flush, in one transaction."""
+        if not self._pending_peers or self._store is None:
+            return
+        batch, self._pending_peers = self._pending_peers, []
+        await asyncio.to_thread(self._store.add_peers, batch)
+
+    # --- codec --------------------------------------------------------------------------------
+
+    def _encode(self, message: models.Message) -> bytes:
+        return codec.encode(message, self._key, swarm=self.swarm)
+
+    def _decode(self, key: str, payload: bytes) -> models.Message:
+        return codec.decode(payload, self._key, swarm=self.swarm, keyexpr=key)
+
+    # --- what operators see -------------------------------------------------------------------
+
+    def _map_built(self, result: MapResult) -> None:
+        log.debug("map rebuilt hash=%s landmarks=%d fused=%d in %.2fs", result.map.digest,
+                  result.landmarks, len(result.snapshot.landmarks), result.build_s)
+
+    def status(self) -> models.Status:
+        """The agent's status as operators and the simulator read it."""
+        loop = asyncio.get_running_loop()
+        latest = self.map.latest
+        snapshot = latest.snapshot if latest is not None else None
+        aligned = tuple(sorted(o for o in (snapshot.frames if snapshot else {}) if o != self.id))
+        known = set(latest.map.frames) - {self.id} if latest is not None else set()
+        if not aligned:
+            alignment = models.Alignment.ALONE
+        elif set(aligned) >= known:
+            alignment = models.Alignment.ALIGNED
+        else:
+            alignment = models.Alignment.PARTIAL
+        link = self._link
+        rejected = dict(link.rejections()) if link is not None else {}
+        newest = self.poses.history.span()
+        position = None
+        if newest is not None:
+            pose = self.poses.history.at(newest[1])
+            position = (pose.north, pose.east, pose.down)
+        return models.Status(
+            agent=self.id,
+            uptime_s=max(0.0, loop.time() - self._started_at),
+            own_landmarks=self.own_landmarks,
+            peer_landmarks=self.peer_landmarks,
+            fused_landmarks=len(snapshot.landmarks) if snapshot else 0,
+            peers_seen=tuple(sorted(self._driver.core.peers)) if self._driver else (),
+            alignment=alignment,
+            consensus_origin=snapshot.consensus_origin if snapshot else None,
+            aligned_origins=aligned,
+            traffic=link.traffic() if link is not None else {},
+            rejected={reason[:32]: count for reason, count in rejected.items()},
+            sources=self._source_health(),
+            map_hash=latest.map.digest if latest is not None else "",
+            position=position,
+        )
+
+    def _source_health(self) -> dict[str, models.SourceHealth]:
+        camera = self.camera.health
+        sources = {"camera": models.SourceHealth(ok=camera.state == "ok",
+                                                 detail=f"{camera.state} {camera.last_error}"[:120].strip())}
+        if self._mavlink is not None:
+            state = self._mavlink.state
+            sources["mavlink"] = models.SourceHealth(ok=state is LinkState.LIVE,
+                                                     detail=f"{state.name.lower()} {self._mavlink.error or ''}"[:120].strip())
+        return sources
+
+    def _reply(self, key: str, message: models.Message, query: IncomingQuery) -> list[tuple[str, bytes]]:
+        if wants_json(query.parameters):
+            return [(key, json.dumps(codec.to_jsonable(message), separators=(",", ":")).encode())]
+        return [(key, self._encode(message))]
+
+    def _serve_status(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
+        return self._reply(status_key(self.swarm, self.id), self.status(), query)
+
+    def _serve_map(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
+        latest = self.map.latest
+        if latest is None:
+            return []
+        return self._reply(map_key(self.swarm, self.id), latest.snapshot, query)
+
+    def _serve_image(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
+        """One own landmark's JPEG, for a concrete key only: a wildcard never dumps every image."""
+        try:
+            parsed = parse_key(query.key)
+        except ProtocolError:
+            return []
+        if parsed.seq is None or parsed.agent != self.id or self._store is None:
+            return []
+        jpeg = self._store.own_image(parsed.seq)
+        if jpeg is None:
+            return []
+        image = models.LandmarkImage(origin=self.id, seq=parsed.seq, jpeg=jpeg)
+        return self._reply(image_key(self.swarm, self.id, parsed.seq), image, query)
+
+
+def _seed(agent_id: str) -> int:
+    """A per-agent seed for gossip's random choices, stable across restarts and processes."""
+    return int.from_bytes(hashlib.blake2b(agent_id.encode(), digest_size=8).digest(), "big")
+
+
+def limit_threads() -> None:
+    """Many agents share few cores: one thread each for OpenCV and BLAS."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    cv2.setNumThreads(1)

@@ -1,0 +1,173 @@
+"""The global map off the event loop: descriptors in, rebuilt maps and their snapshots out.
+
+Rebuilds run in one worker thread (the builder is not shared between threads), at most one at a
+time, and coalesce: everything that arrived during a build goes into the next one. The loop only
+ever sees finished, immutable results.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, Model
+from protocol import models
+
+log = logging.getLogger(__name__)
+
+MAP_SCHEME = "hsv888"
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """One finished build: the map, its snapshot for the wire, and what the build cost."""
+
+    map: GlobalMap
+    snapshot: models.GlobalMap
+    landmarks: int
+    build_s: float
+
+
+def mapping_params(section: object) -> MappingParams:
+    """MappingParams from the config's [mapping] section."""
+    return MappingParams(
+        model=Model.YAW4 if getattr(section, "model") == "4dof" else Model.RIGID6,
+        min_correlation=getattr(section, "match_threshold"),
+        min_inliers=getattr(section, "min_inliers"),
+        iterations=getattr(section, "ransac_iterations"),
+        fusion_radius_m=getattr(section, "fusion_radius_m"),
+    )
+
+
+def to_map_landmark(descriptor: models.LandmarkDescriptor) -> MapLandmark | None:
+    """The mapping layer's view of a descriptor; None for histogram schemes the map cannot compare."""
+    if descriptor.scheme != MAP_SCHEME:
+        return None
+    return MapLandmark(
+        descriptor.origin,
+        descriptor.seq,
+        np.array(descriptor.position, dtype=np.float64),
+        np.frombuffer(descriptor.histogram, dtype=np.uint8),
+    )
+
+
+def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
+             full_rotation: bool) -> models.GlobalMap:
+    """The part of the map in `agent`'s connected component, in its consensus frame.
+
+    A fused landmark's sigma is its sources' smallest sigma over sqrt(n): averaging n independent
+    sightings. The full rotation is sent only for the 6-DoF model; yaw says it all otherwise.
+    """
+    own = built.frames.get(agent)
+    root = own.root if own is not None else agent
+    frames = {}
+    for origin, frame in sorted(built.frames.items()):
+        if frame.root != root:
+            continue
+        transform = frame.root_from_origin
+        x, y, z = (float(v) for v in transform.translation)
+        rotation = tuple(float(v) for v in transform.rotation.reshape(-1)) if full_rotation else None
+        frames[origin] = models.FramePose(x=x, y=y, z=z, yaw=math.remainder(transform.yaw, math.tau),
+                                          rotation=rotation)  # type: ignore[arg-type]
+    fused = tuple(
+        models.FusedLandmark(
+            position=tuple(float(v) for v in lm.position),  # type: ignore[arg-type]
+            sigma=min(sigmas.get(source, 0.0) for source in lm.sources) / math.sqrt(len(lm.sources)),
+            sources=tuple(models.LandmarkRef(origin=o, seq=s) for o, s in lm.sources),
+        )
+        for lm in built.landmarks
+        if lm.frame == root
+    )
+    return models.GlobalMap(agent=agent, consensus_origin=root, map_hash=built.digest, frames=frames,
+                            landmarks=fused)
+
+
+class MapService:
+    """Owns the GlobalMapBuilder; feeds it in batches and rebuilds in a worker thread."""
+
+    def __init__(self, agent: str, params: MappingParams, min_interval_s: float,
+                 on_result: Callable[[MapResult], None]) -> None:
+        self.agent = agent
+        self.min_interval_s = min_interval_s
+        self.skipped: Counter[str] = Counter()
+        self.latest: MapResult | None = None
+        self.builds = 0
+        self._builder = GlobalMapBuilder(params)
+        self._full_rotation = params.model is Model.RIGID6
+        self._pending: list[tuple[MapLandmark, float]] = []
+        self._sigmas: dict[tuple[str, int], float] = {}  # worker thread only
+        self._held = 0
+        self._running = False
+        self._on_result = on_result
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map")
+        self._wanted = asyncio.Event()
+
+    @property
+    def busy(self) -> bool:
+        """True while landmarks wait for a build, or a build is running."""
+        return bool(self._pending) or self._wanted.is_set() or self._running
+
+    def add(self, descriptor: models.LandmarkDescriptor) -> None:
+        """Queue one held descriptor for the next build."""
+        landmark = to_map_landmark(descriptor)
+        if landmark is None:
+            self.skipped["unsupported_scheme"] += 1
+            return
+        self._pending.append((landmark, descriptor.sigma))
+        self._wanted.set()
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """Rebuild whenever something new arrived, at most once per `min_interval_s`, until `stop`."""
+        loop = asyncio.get_running_loop()
+        try:
+            while not stop.is_set():
+                await _wait_either(self._wanted, stop)
+                if stop.is_set():
+                    return
+                self._wanted.clear()
+                batch, self._pending = self._pending, []
+                self._running = True
+                try:
+                    result = await loop.run_in_executor(self._executor, self._build, batch)
+                finally:
+                    self._running = False
+                self.latest = result
+                self.builds += 1
+                self._on_result(result)
+                await _sleep_unless(stop, self.min_interval_s)
+        finally:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def _build(self, batch: list[tuple[MapLandmark, float]]) -> MapResult:
+        started = time.perf_counter()
+        for landmark, sigma in batch:
+            self._sigmas[landmark.key] = sigma
+        self._held += self._builder.add(landmark for landmark, _ in batch)
+        built = self._builder.build()
+        wire = snapshot(self.agent, built, self._sigmas, self._full_rotation)
+        return MapResult(built, wire, self._held, time.perf_counter() - started)
+
+
+async def _wait_either(event: asyncio.Event, stop: asyncio.Event) -> None:
+    """Return when `event` or `stop` is set."""
+    waiters = [asyncio.ensure_future(event.wait()), asyncio.ensure_future(stop.wait())]
+    try:
+        await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for waiter in waiters:
+            waiter.cancel()
+
+
+async def _sleep_unless(stop: asyncio.Event, seconds: float) -> None:
+    """Sleep `seconds`, or less if `stop` is set meanwhile."""
+    try:
+        await asyncio.wait_for(stop.wait(), timeout=seconds)
+    except TimeoutError:
+        pass
