@@ -13,7 +13,7 @@ import json
 import logging
 import os
 import random
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Protocol
 
@@ -75,8 +75,12 @@ class Agent:
     """One drone's agent. `run(stop)` returns when `stop` is set or the recorded sources have ended."""
 
     def __init__(self, config: AgentConfig, *, camera: FrameSource | None = None,
-                 notifier: Notifier | None = None, exit_when_replayed: bool = False) -> None:
+                 notifier: Notifier | None = None, exit_when_replayed: bool = False,
+                 on_own_landmark: Callable[[models.LandmarkDescriptor, Observation], None] | None = None) -> None:
+        """`camera` replaces the configured source (a simulator's); `on_own_landmark` hears each own
+        landmark once it is committed (a simulator records its ground truth there)."""
         self.config = config
+        self.on_own_landmark = on_own_landmark
         self.id = config.agent.id
         self.swarm = config.agent.swarm
         self.camera: FrameSource = camera or CameraSource(
@@ -250,6 +254,8 @@ class Agent:
         driver.add_local(seq, blob)
         self.map.add(descriptor)
         self.own_landmarks += 1
+        if self.on_own_landmark is not None:
+            self.on_own_landmark(descriptor, observation)
         log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, seq,
                  observation.position[0], observation.position[1], observation.sigma)
 

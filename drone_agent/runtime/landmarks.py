@@ -38,6 +38,7 @@ class Observation:
     histogram: np.ndarray
     density: float
     frame: np.ndarray
+    pixel: tuple[float, float]  # the bin centre whose ground point `position` is
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
@@ -107,6 +108,7 @@ class LandmarkPipeline:
                     histogram=histogram,
                     density=float(min(1.0, max(0.0, candidate.density))),
                     frame=candidate.frame,
+                    pixel=candidate.centre,
                 )
             )
         return kept
