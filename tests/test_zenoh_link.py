@@ -179,8 +179,9 @@ def test_garbage_and_forged_payloads_are_counted_per_reason_and_peer_and_logged_
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     async def main() -> None:
-        port, ra = free_port(), Recorder()
-        with ZenohLink(build_config(loopback_settings(port)), SWARM, "a0", decode, ra) as a:
+        port, ra, clock = free_port(), Recorder(), [1000.0]
+        config = build_config(loopback_settings(port))
+        with ZenohLink(config, SWARM, "a0", decode, ra, clock=lambda: clock[0]) as a:
             with zenoh.open(build_config(loopback_settings(free_port(), [port]))) as rogue:
                 token = rogue.liveliness().declare_token(f"swarm/{SWARM}/alive/rogue")
                 assert await until(lambda: "rogue" in ra.alive())
@@ -192,17 +193,25 @@ def test_garbage_and_forged_payloads_are_counted_per_reason_and_peer_and_logged_
                 rogue.put(f"swarm/{SWARM}/lm/rogue/not-a-seq", encoded("rogue", 1))
                 rogue.put(landmark_key(SWARM, "rogue", 5000), encoded("rogue", 5000))
                 assert await until(lambda: sum(a.rejections().values()) >= 24 and len(ra.landmarks) == 1)
+                quiet = len(_warnings_about("rogue", caplog))
+                clock[0] += 61.0  # a minute later the same peer's garbage is worth one more line
+                rogue.put(landmark_key(SWARM, "rogue", 1), b"again")
+                assert await until(lambda: sum(a.rejections().values()) >= 25)
                 token.undeclare()
         reasons = a.rejections()
         assert reasons["bad_mac"] == 1 and reasons["key_mismatch"] == 1 and reasons["bad_key"] == 1
         assert reasons["malformed"] + reasons["too_large"] >= 20
         assert a.rejected_by_peer[("rogue", "bad_mac")] == 1
         assert [r.key.seq for r in ra.landmarks] == [5000]  # the one honest message got through
-        warnings = [r for r in caplog.records if "peer=rogue" in r.getMessage()]
-        assert len(warnings) == 1
+        assert quiet == 1
+        assert len(_warnings_about("rogue", caplog)) == 2
 
     caplog.set_level(logging.WARNING, logger="drone_agent.runtime.zenoh_link")
     asyncio.run(main())
+
+
+def _warnings_about(peer: str, caplog: pytest.LogCaptureFixture) -> list[logging.LogRecord]:
+    return [r for r in caplog.records if f"peer={peer} " in r.getMessage()]
 
 
 def test_a_burst_of_samples_wakes_the_loop_once_per_batch_not_once_per_sample() -> None:

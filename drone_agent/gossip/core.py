@@ -234,6 +234,8 @@ class GossipCore:
 
     def peer_down(self, peer: str, now: float) -> None:
         """A peer went away: forget what it advertised and move its fetches to someone else."""
+        if not is_valid_id(peer):
+            return
         self._up.discard(peer)
         self._advertised.pop(peer, None)
         for origin, pending in sorted(self._pending.items()):

@@ -36,6 +36,7 @@ from protocol.models import Traffic
 
 LOG = logging.getLogger(__name__)
 UNKNOWN_PEER = "?"
+MAX_TRACKED_PEERS = 1024  # forged ids must not grow the per-peer tables without bound
 Decoder = Callable[[str, bytes], object]
 
 
@@ -129,6 +130,8 @@ class ZenohLink:
 
     def open(self) -> None:
         """Open the session and declare subscribers and the liveliness token (needs a running loop)."""
+        if self._session is not None:
+            raise RuntimeError("the Zenoh link is already open")
         self._loop = asyncio.get_running_loop()
         session = zenoh.open(self._config)
         self._session = session
@@ -356,6 +359,8 @@ class ZenohLink:
         return Received(parsed, payload, message)
 
     def _reject(self, reason: str, peer: str, detail: str) -> None:
+        if peer not in self._last_logged and len(self._last_logged) >= MAX_TRACKED_PEERS:
+            peer = UNKNOWN_PEER
         self.rejected[reason] += 1
         self.rejected_by_peer[(peer, reason)] += 1
         now = self._clock()
