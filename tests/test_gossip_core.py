@@ -257,3 +257,25 @@ def test_a_fetch_never_asks_more_ranges_than_a_sync_query_may_carry() -> None:
         core.receive_landmark("x", seq, b"p", 0.1)
     (following,) = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert following.ranges == ((7, 7), (9, 9), (11, 11))
+
+
+def _digests_sent_until(core: GossipCore, end: float) -> int:
+    sent = 0
+    while (when := core.get_timer()) is not None and when <= end:
+        core.handle_timer(when)
+        sent += sum(isinstance(a, SendDigest) for a in _drain(core))
+    return sent
+
+
+@pytest.mark.parametrize("heard, resets", [({"x": 3, "y": 0}, False), ({}, True)])
+def test_a_digest_covering_ours_is_pulled_from_without_a_reset_one_lacking_ours_resets(
+    heard: dict[str, int], resets: bool
+) -> None:
+    config = GossipConfig(trickle=TrickleParams(imin=1.0, imax=8.0, k=1), fetch_timeout=100.0)
+    core = GossipCore("me", random.Random(18), 0.0, config)
+    core.restore("x", 0, b"p")
+    _digests_sent_until(core, 15.0)  # intervals 1, 2, 4, 8: the current one runs 15..23
+    core.receive_digest("p", heard, 15.0)
+    fetched = {a.origin for a in _drain(core) if isinstance(a, Fetch)}
+    assert fetched == set(heard)
+    assert _digests_sent_until(core, 16.0) == (1 if resets else 0)
