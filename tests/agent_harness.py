@@ -1,0 +1,295 @@
+"""Test harness for whole-agent tests: recorded flights, agents as real OS processes, and a Zenoh
+client that reads their status and maps the way an operator would (a `get`, decoded by protocol.codec).
+
+Everything is real: `python -m drone_agent` processes, Zenoh on tcp/127.0.0.1 with multicast scouting
+off, SQLite state files read back read-only. Waits are bounded; only the PIDs started here are stopped.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol import codec, models
+from protocol.errors import ProtocolError
+from protocol.keys import KeyKind, kind_wildcard
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+SWARM = "itest"
+FLEET_SEED = 3
+FLIGHT_S = 40.0
+FLIGHT_FPS = 4.0
+FLEET_SIZE = 4
+# Fast anti-entropy and map rebuilds, so a test's swarm settles in seconds.
+FAST_SETTINGS: dict[str, dict[str, Any]] = {
+    "gossip": {"digest_min_interval_s": 0.3, "digest_max_interval_s": 2.0, "fetch_timeout_s": 2.0},
+    "mapping": {"rebuild_interval_s": 0.5},
+    "camera": {"hfov_deg": 70.0},  # the simulator's camera
+}
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port nobody listens on right now (TCP by default)."""
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def write_key(path: Path, key: bytes | None = None, mode: int = 0o600) -> bytes:
+    """A swarm key file: 32 random bytes unless given, with `mode` (600: only the owner may read)."""
+    key = os.urandom(32) if key is None else key
+    path.write_bytes(key)
+    path.chmod(mode)
+    return key
+
+
+def record_fleet(out: Path) -> dict[str, Path]:
+    """Record FLEET_SIZE simulated flights (frames folder + .tlog each) once; drone name -> its folder."""
+    from tools.swarm_sim.fleet import plan_fleet
+    from tools.swarm_sim.layout import area_layout
+    from tools.swarm_sim.recording import record_flight
+    from tools.swarm_sim.world import world_info_for, write_world
+
+    done = out / "done"
+    plans = plan_fleet(FLEET_SIZE, FLEET_SEED, FLIGHT_S)
+    if not done.exists():
+        out.mkdir(parents=True, exist_ok=True)
+        write_world(out / "world.npy", world_info_for(area_layout(FLEET_SIZE), FLEET_SEED))
+        for plan in plans:
+            record_flight(plan, out / "world.npy", out / plan.name, FLIGHT_S, FLIGHT_FPS)
+        done.write_text("ok")
+    return {plan.name: out / plan.name for plan in plans}
+
+
+def toml_value(value: object) -> str:
+    """A TOML literal for the few value types a test config needs."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(item) for item in value) + "]"
+    return json.dumps(str(value))
+
+
+def write_config(path: Path, sections: dict[str, dict[str, Any]]) -> Path:
+    """A TOML config file from {section: {key: value}}."""
+    lines = []
+    for section, values in sections.items():
+        lines.append(f"[{section}]")
+        lines.extend(f"{key} = {toml_value(value)}" for key, value in values.items())
+        lines.append("")
+    path.write_text("\n".join(lines))
+    return path
+
+
+def merge(base: dict[str, dict[str, Any]], extra: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Sections of `base` updated key by key with `extra`."""
+    out = {section: dict(values) for section, values in base.items()}
+    for section, values in extra.items():
+        out.setdefault(section, {}).update(values)
+    return out
+
+
+@dataclass
+class AgentProcess:
+    """One `python -m drone_agent` process; its config, log and state live under `home`."""
+
+    name: str
+    home: Path
+    key_file: Path
+    port: int
+    seeds: list[int]
+    camera: str
+    mavlink: str
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+    process: subprocess.Popen[bytes] | None = None
+    starts: int = 0
+
+    @property
+    def state_dir(self) -> Path:
+        return self.home / "state"
+
+    @property
+    def log_path(self) -> Path:
+        return self.home / f"agent-{self.starts}.log"
+
+    def sections(self) -> dict[str, dict[str, Any]]:
+        base = {
+            "agent": {"id": self.name, "swarm": SWARM, "key_file": str(self.key_file),
+                      "state_dir": str(self.state_dir)},
+            "camera": {"source": self.camera},
+            "mavlink": {"connection": self.mavlink},
+            "zenoh": {"listen": [f"tcp/127.0.0.1:{self.port}"],
+                      "connect": [f"tcp/127.0.0.1:{p}" for p in self.seeds if p != self.port],
+                      "multicast_scouting": False},
+        }
+        return merge(merge(base, FAST_SETTINGS), self.extra)
+
+    def start(self, *flags: str) -> AgentProcess:
+        """Write the config and start the process (stdout and stderr to a log file)."""
+        assert self.process is None or self.process.poll() is not None, "already running"
+        self.home.mkdir(parents=True, exist_ok=True)
+        config = write_config(self.home / "agent.toml", self.sections())
+        self.starts += 1
+        inherited = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC")}
+        env = {**inherited, "PYTHONUNBUFFERED": "1", **self.env}
+        with self.log_path.open("wb") as log:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "drone_agent", "--config", str(config), *flags],
+                cwd=PROJECT_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+            )
+        return self
+
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def kill9(self) -> None:
+        """SIGKILL our own process (a crash: nothing is flushed) and reap it."""
+        assert self.process is not None
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait(timeout=10)
+
+    def terminate(self, timeout_s: float = 15.0) -> int:
+        """SIGTERM, then SIGKILL if it has not exited within `timeout_s`; the exit code."""
+        if self.process is None:
+            return 0
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.send_signal(signal.SIGKILL)
+                self.process.wait(timeout=10)
+        return int(self.process.returncode)
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+
+@contextmanager
+def running(agents: list[AgentProcess]) -> Iterator[list[AgentProcess]]:
+    """Stop every agent of the list on the way out, whatever happened (SIGTERM, then SIGKILL)."""
+    try:
+        yield agents
+    finally:
+        for agent in agents:
+            agent.terminate()
+
+
+def listening(port: int) -> bool:
+    """True when something accepts TCP connections on 127.0.0.1:`port` (an agent's Zenoh listener)."""
+    with socket.socket() as probe:
+        return probe.connect_ex(("127.0.0.1", port)) == 0
+
+
+def client_config(port: int) -> zenoh.Config:
+    """A Zenoh client session on one agent's endpoint, loopback only, no multicast."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+class Operator:
+    """An operator's Zenoh client: reads status/* and map/* with a `get`, decodes with the swarm key."""
+
+    def __init__(self, port: int, key: bytes, swarm: str = SWARM) -> None:
+        self.key = key
+        self.swarm = swarm
+        assert wait_for(lambda: listening(port), 30.0, 0.1), f"nobody listens on 127.0.0.1:{port}"
+        self.session = zenoh.open(client_config(port))
+
+    def __enter__(self) -> Operator:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.session.close()  # type: ignore[no-untyped-call]
+
+    def _get(self, kind: KeyKind, key: bytes | None = None) -> list[models.Message]:
+        out = []
+        replies = self.session.get(kind_wildcard(self.swarm, kind), timeout=3.0,
+                                   target=zenoh.QueryTarget.ALL)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                out.append(codec.decode(reply.ok.payload.to_bytes(), key or self.key, swarm=self.swarm,
+                                        keyexpr=str(reply.ok.key_expr)))
+            except ProtocolError:  # a reply signed with another key (the rogue peer) is not ours to read
+                continue
+        return out
+
+    def statuses(self, key: bytes | None = None) -> dict[str, models.Status]:
+        """Every reachable agent's status (those signed with `key`, the swarm key by default)."""
+        return {m.agent: m for m in self._get(KeyKind.STATUS, key) if isinstance(m, models.Status)}
+
+    def maps(self) -> dict[str, models.GlobalMap]:
+        """Every reachable agent's global-map snapshot."""
+        return {m.agent: m for m in self._get(KeyKind.MAP) if isinstance(m, models.GlobalMap)}
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float, every_s: float = 0.3) -> object:
+    """Poll `predicate` until it returns something truthy or `timeout_s` passes; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value or time.monotonic() >= deadline:
+            return value
+        time.sleep(every_s)
+
+
+def converged(statuses: dict[str, models.Status], names: list[str]) -> bool:
+    """All `names` report, finished their replays, hold every landmark published and one map hash."""
+    if set(names) - set(statuses):
+        return False
+    chosen = [statuses[name] for name in names]
+    total = sum(s.own_landmarks for s in chosen)
+    return (
+        total > 0
+        and all(s.sources["camera"].detail.startswith("ended") for s in chosen)
+        and all(s.own_landmarks + s.peer_landmarks == total for s in chosen)
+        and len({s.map_hash for s in chosen}) == 1
+        and chosen[0].map_hash != ""
+    )
+
+
+def describe(statuses: dict[str, models.Status]) -> str:
+    """One line per agent, for assertion messages."""
+    return "; ".join(
+        f"{s.agent}: own={s.own_landmarks} peers={s.peer_landmarks} hash={s.map_hash[:10]} "
+        f"camera={s.sources['camera'].detail!r} rejected={dict(s.rejected)}"
+        for s in statuses.values()
+    )
+
+
+def held_blobs(state_dir: Path) -> dict[tuple[str, int], bytes]:
+    """Every landmark in an agent's SQLite state, (origin, seq) -> encoded descriptor, read-only."""
+    path = state_dir / "state.sqlite3"
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        agent = db.execute("SELECT value FROM meta WHERE key = 'agent_id'").fetchone()[0]
+        held = {(agent, int(seq)): bytes(blob) for seq, blob in db.execute("SELECT seq, blob FROM own_landmark")}
+        held.update({(origin, int(seq)): bytes(blob)
+                     for origin, seq, blob in db.execute("SELECT origin, seq, blob FROM peer_landmark")})
+    finally:
+        db.close()
+    return held

@@ -1,0 +1,150 @@
+"""Whole agents in separate processes over real Zenoh on 127.0.0.1, fed by replayed simulated flights:
+they converge on one global-map hash with every landmark everywhere; a late joiner catches up by
+anti-entropy; a `kill -9`ed agent restarts on its state and loses nothing; SIGTERM flushes state."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agent_harness import (
+    AgentProcess,
+    Operator,
+    converged,
+    describe,
+    free_port,
+    held_blobs,
+    record_fleet,
+    running,
+    wait_for,
+    write_key,
+)
+from protocol import codec, models
+from protocol.keys import KeyKind
+
+SETTLE_S = 90.0  # bound on a swarm settling on this loaded 2-core machine (typically ~10-20 s)
+RECEIVED_KINDS = (KeyKind.LANDMARK, KeyKind.SYNC, KeyKind.DIGEST, KeyKind.ALIVE, KeyKind.IMAGE)
+
+
+@pytest.fixture(scope="session")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return record_fleet(tmp_path_factory.getbasetemp() / "fleet")
+
+
+def make_agents(names: list[str], fleet: dict[str, Path], home: Path, key_file: Path) -> list[AgentProcess]:
+    """Agents replaying their own recordings, every one seeded with the first one's endpoint."""
+    ports = [free_port() for _ in names]
+    return [
+        AgentProcess(name, home / name, key_file, port, [ports[0]],
+                     camera=str(fleet[name] / "frames"), mavlink=str(fleet[name] / "flight.tlog"))
+        for name, port in zip(names, ports)
+    ]
+
+
+def settle(operator: Operator, names: list[str]) -> dict[str, models.Status]:
+    """Wait (bounded) for `names` to converge; their statuses, asserted converged."""
+    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, names) and s, SETTLE_S)
+    last = statuses or operator.statuses()
+    assert statuses, f"no convergence within {SETTLE_S}s: {describe(last)}"  # type: ignore[arg-type]
+    return statuses  # type: ignore[return-value]
+
+
+def check_state(agents: list[AgentProcess], key: bytes) -> dict[tuple[str, int], bytes]:
+    """Every agent's SQLite state holds the same landmarks, byte for byte, every one decodable."""
+    held = {agent.name: held_blobs(agent.state_dir) for agent in agents}
+    first = held[agents[0].name]
+    for name, blobs in held.items():
+        assert blobs == first, f"{name} holds {sorted(set(blobs) ^ set(first))} differently"
+    for (origin, seq), blob in first.items():
+        descriptor = codec.decode(blob, key, swarm="itest", keyexpr=f"swarm/itest/lm/{origin}/{seq}")
+        assert isinstance(descriptor, models.LandmarkDescriptor)
+        assert (descriptor.origin, descriptor.seq) == (origin, seq)
+    for agent in agents:  # each origin's seqs are dense from 0: no gap, no reuse
+        seqs = sorted(seq for origin, seq in first if origin == agent.name)
+        assert seqs == list(range(len(seqs)))
+    return first
+
+
+def received_ratio(statuses: dict[str, models.Status], held: dict[tuple[str, int], bytes]) -> dict[str, float]:
+    """Per agent: bytes received (landmarks, syncs, digests, liveliness) over the minimum, which is
+    every peer's descriptor once."""
+    ratios = {}
+    for name, status in statuses.items():
+        minimum = sum(len(blob) for (origin, _), blob in held.items() if origin != name)
+        received = sum(status.traffic[kind].bytes_in for kind in RECEIVED_KINDS if kind in status.traffic)
+        ratios[name] = received / minimum
+    return ratios
+
+
+def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_state(
+    fleet: dict[str, Path], tmp_path: Path
+) -> None:
+    key_file = tmp_path / "swarm.key"
+    key = write_key(key_file)
+    agents = make_agents(["d000", "d001", "d002", "d003"], fleet, tmp_path, key_file)
+    first_three, late = agents[:3], agents[3]
+    with running(agents):
+        for agent in first_three:
+            agent.start()
+        with Operator(agents[0].port, key) as operator:
+            statuses = settle(operator, ["d000", "d001", "d002"])
+            total = sum(s.own_landmarks for s in statuses.values())
+            assert all(s.own_landmarks > 0 for s in statuses.values()), describe(statuses)
+            maps = operator.maps()
+            assert {m.map_hash for m in maps.values()} == {statuses["d000"].map_hash}
+            for agent in first_three:  # the SQLite state already holds everything too (flushed in batches)
+                assert len(held_blobs(agent.state_dir)) == total
+            held = {}
+            for agent in first_three:
+                held.update(held_blobs(agent.state_dir))
+            ratios = received_ratio(statuses, held)
+            print(f"\nbytes received / minimum (every peer descriptor once), 3 agents, {total} landmarks: "
+                  + ", ".join(f"{name}={ratio:.3f}x" for name, ratio in sorted(ratios.items())))
+            puts_before = {name: s.traffic[KeyKind.LANDMARK].msgs_out for name, s in statuses.items()}
+
+            late.start()  # the others have finished their replays: only anti-entropy can catch it up
+            everyone = settle(operator, ["d000", "d001", "d002", "d003"])
+            assert everyone["d003"].peer_landmarks == total, describe(everyone)
+            assert everyone["d003"].traffic[KeyKind.SYNC].bytes_in > 0
+            for name, before in puts_before.items():  # nobody re-published its landmarks for the joiner
+                assert everyone[name].traffic[KeyKind.LANDMARK].msgs_out == before, describe(everyone)
+            assert set(everyone["d000"].peers_seen) == {"d001", "d002", "d003"}
+        for agent in agents:
+            assert agent.terminate() == 0, agent.log_text()[-2000:]
+    for agent in agents:
+        assert "agent stopped" in agent.log_text()
+    final = check_state(agents, key)
+    assert len(final) == sum(s.own_landmarks for s in everyone.values())
+
+
+def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
+    fleet: dict[str, Path], tmp_path: Path
+) -> None:
+    key_file = tmp_path / "swarm.key"
+    key = write_key(key_file)
+    agents = make_agents(["d000", "d001"], fleet, tmp_path, key_file)
+    stable, victim = agents
+    victim.extra = {"camera": {"realtime": True}, "mavlink": {"realtime": True}}  # still flying when killed
+    with running(agents):
+        for agent in agents:
+            agent.start()
+        with Operator(stable.port, key) as operator:
+            published = wait_for(lambda: (s := operator.statuses().get("d001")) and s.own_landmarks >= 3 and s, 60)
+            assert published, describe(operator.statuses())
+            victim.kill9()
+            before = held_blobs(victim.state_dir)
+            own_before = {k: v for k, v in before.items() if k[0] == "d001"}
+            assert len(own_before) >= 3  # committed before published: at least what its status showed
+
+            victim.extra = {}  # the restarted drone replays its flight again, flat out
+            victim.start()
+            statuses = settle(operator, ["d000", "d001"])
+            assert statuses["d001"].own_landmarks > len(own_before), describe(statuses)
+        for agent in agents:
+            assert agent.terminate() == 0, agent.log_text()[-2000:]
+    after = check_state(agents, key)
+    for seq_key, blob in own_before.items():  # every landmark published before the crash, unchanged
+        assert after[seq_key] == blob
+    assert len(after) == sum(s.own_landmarks for s in statuses.values())
+    restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
+    assert restored in victim.log_text()  # the restart restored them from state, none re-numbered
