@@ -1,0 +1,212 @@
+"""`swarm-sim`: N drones as N agent processes over a simulated world, judged against the ground truth.
+
+The simulator plans the run (world, routes, keys, ports), starts the drone processes staggered,
+injects the scenario's faults, and otherwise only watches: it reads the agents' status and maps
+through Zenoh like an operator. It ends when every agent holds every landmark and reports the same
+map hash, or at the timeout, then writes report.json and map.png into --out and prints a summary.
+Exit status: 0 converged, 1 did not converge, 2 bad arguments.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+from protocol import models
+from tools.swarm_sim.fleet import drone_name, plan_fleet
+from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.network import TwoCells
+from tools.swarm_sim.observer import Observer
+from tools.swarm_sim.processes import DroneProcess
+from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, write_png
+from tools.swarm_sim.runfile import Node, RunFile
+from tools.swarm_sim.scenario import Scenario, ScenarioError, load_scenario
+from tools.swarm_sim.world import world_info_for, write_world
+
+SWARM = "sim"
+POLL_S = 2.0
+SEEDS = 3  # mesh agents connect to the first few agents' endpoints; gossip scouting does the rest
+
+
+def write_key(path: Path) -> Path:
+    """A fresh 32-byte swarm key, readable by its owner only."""
+    path.write_bytes(secrets.token_bytes(32))
+    path.chmod(0o600)
+    return path
+
+
+def plan_run(scenario: Scenario, out: Path) -> RunFile:
+    """Lay out the run directory: world, keys, and every node's ports, clock origin and endpoints."""
+    (out / "agents").mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    world = write_world(out / "world.npy", world_info_for(area_layout(scenario.agents), scenario.seed))
+    key, rogue_key = write_key(out / "swarm.key"), write_key(out / "rogue.key")
+    base = scenario.base_port
+    routers = [f"tcp/127.0.0.1:{base + 1}", f"tcp/127.0.0.1:{base + 2}"]
+    seeds = [f"tcp/127.0.0.1:{base + 10 + i}" for i in range(min(SEEDS, scenario.agents))]
+    names = [drone_name(i) for i in range(scenario.agents)]
+    names += [f"rogue{i}" for i in range(scenario.faults.rogue_agents)]
+    names += [f"flood{i}" for i in range(scenario.faults.garbage_flooders)]
+    boot = time.time() + 1.0
+    nodes = {}
+    for i, name in enumerate(names):
+        cell = 0 if i < scenario.agents // 2 or scenario.network == "mesh" else 1
+        index = i if i < scenario.agents else i % scenario.agents
+        mesh = scenario.network == "mesh"
+        nodes[name] = Node(
+            index=index, key_file=str(rogue_key if name.startswith("rogue") else key),
+            boot_time=boot + i * scenario.stagger_s, mavlink_port=base + 2000 + i,
+            zenoh_mode="peer" if mesh else "client",
+            listen=[f"tcp/127.0.0.1:{base + 10 + i}"] if mesh else [],
+            connect=[s for s in seeds if s != f"tcp/127.0.0.1:{base + 10 + i}"] if mesh else [routers[cell]],
+            cell=cell, role=name.rstrip("0123456789") if not name.startswith("d") else "honest")
+        (out / "agents" / name).mkdir(exist_ok=True)
+    run = RunFile(directory=out, scenario=scenario, swarm=SWARM, world=world, nodes=nodes,
+                  observer_connect=seeds, routers=routers if scenario.network == "routers" else [])
+    run.save()
+    print(f"planned {len(names)} drones in {time.time() - started:.1f}s: world {world}", flush=True)
+    return run
+
+
+class Progress:
+    """Tracks totals over time: when the last landmark appeared, when the swarm converged."""
+
+    def __init__(self) -> None:
+        self.total = 0
+        self.last_landmark_at: float | None = None
+        self.converged_at: float | None = None
+
+    def update(self, now: float, statuses: dict[str, models.Status], honest: set[str]) -> bool:
+        mine = {n: s for n, s in statuses.items() if n in honest}
+        total = sum(s.own_landmarks for s in mine.values())
+        if total != self.total:
+            self.total, self.last_landmark_at, self.converged_at = total, now, None
+        hashes = {s.map_hash for s in mine.values()}
+        complete = all(s.own_landmarks + s.peer_landmarks == total for s in mine.values())
+        converged = len(mine) == len(honest) and len(hashes) == 1 and "" not in hashes and complete and total > 0
+        if converged and self.converged_at is None:
+            self.converged_at = now
+        if not converged:
+            self.converged_at = None
+        return converged
+
+
+def progress_line(elapsed: float, statuses: dict[str, models.Status], honest: set[str], total: int) -> str:
+    mine = [s for n, s in statuses.items() if n in honest]
+    aligned = [len(s.aligned_origins) + 1 for s in mine if s.consensus_origin is not None]
+    in_flight = sum(max(0, total - s.own_landmarks - s.peer_landmarks) for s in mine)
+    return (f"t={elapsed:5.0f}s  agents up {len(mine)}/{len(honest)}  landmarks {total}  in flight {in_flight}  "
+            f"aligned {min(aligned, default=0)}..{max(aligned, default=0)}  "
+            f"map hashes {len({s.map_hash for s in mine})}")
+
+
+def run_sim(scenario: Scenario, out: Path) -> int:
+    """Plan, fly, watch, report. Returns the exit status."""
+    run = plan_run(scenario, out)
+    plans = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)
+    drones = {name: DroneProcess(name, out, "tools.swarm_sim.flooder" if node.role == "flood" else
+                                 "tools.swarm_sim.drone") for name, node in run.nodes.items()}
+    honest = {n for n, node in run.nodes.items() if node.role == "honest"}
+    key = Path(run.nodes[drone_name(0)].key_file).read_bytes()
+    started = time.monotonic()
+    kills = sorted(scenario.faults.kill, key=lambda k: k.at_s)
+    restarts: list[tuple[float, str]] = []
+    tracks: dict[str, list[tuple[float, float, float]]] = {n: [] for n in honest}
+    progress = Progress()
+    flights_end = max(node.boot_time for node in run.nodes.values()) + scenario.duration_s
+    statuses: dict[str, models.Status] = {}
+    converged = False
+    with ExitStack() as stack:
+        groups = [[e] for e in run.routers] if run.routers else [run.observer_connect]
+        cells = None
+        if run.routers:
+            cells = stack.enter_context(TwoCells((scenario.base_port + 1, scenario.base_port + 2),
+                                                 scenario.base_port + 3))
+        for name, drone in drones.items():
+            delay = run.nodes[name].boot_time - time.time()
+            if delay > 0:
+                time.sleep(delay)
+            drone.start()
+        stack.callback(lambda: [d.terminate() for d in drones.values()])
+        observer = stack.enter_context(Observer(groups, SWARM, key))
+        partition = scenario.faults.partition
+        while True:
+            elapsed = time.monotonic() - started
+            while kills and kills[0].at_s <= elapsed:
+                kill = kills.pop(0)
+                name = drone_name(kill.agent)
+                print(f"t={elapsed:5.0f}s  fault: kill -9 {name} (restart in {kill.down_s:.0f}s)", flush=True)
+                drones[name].kill()
+                restarts.append((kill.at_s + kill.down_s, name))
+            for due, name in [r for r in restarts if r[0] <= elapsed]:
+                restarts.remove((due, name))
+                print(f"t={elapsed:5.0f}s  fault: restart {name}", flush=True)
+                drones[name].start()
+            if cells is not None and partition is not None:
+                cut = partition.at_s <= elapsed < partition.heal_s
+                if cut == cells.relay.connected:
+                    print(f"t={elapsed:5.0f}s  fault: {'cut the swarm in two' if cut else 'heal the partition'}",
+                          flush=True)
+                    cells.relay.cut() if cut else cells.relay.heal()
+            for drone in drones.values():
+                drone.sample()
+            statuses = observer.statuses()
+            for name, status in statuses.items():
+                if name in tracks and status.position is not None:
+                    tracks[name].append(status.position)
+            converged = progress.update(elapsed, statuses, honest)
+            print(progress_line(elapsed, statuses, honest, progress.total), flush=True)
+            quiet = time.time() > flights_end and not kills and not restarts
+            if quiet and converged:
+                break
+            if time.time() > flights_end + scenario.timeout_s:
+                print("timeout: the swarm did not converge", flush=True)
+                break
+            time.sleep(POLL_S)
+        maps = observer.maps()
+        facts_cpu = {n: d.cpu_s() for n, d in drones.items() if n in honest}
+        for drone in drones.values():
+            drone.sample()
+    wall = time.monotonic() - started
+    snapshot = maps.get(min(honest)) if maps else None
+    truths = {name: read_truth(run.agent_dir(name)) for name in honest}
+    facts = RunFacts(wall_s=wall, converged=converged, last_landmark_s=progress.last_landmark_at,
+                     converged_s=progress.converged_at, cpu_s=facts_cpu,
+                     peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest}, tracks=tracks)
+    report = build_report(plans, {n: s for n, s in statuses.items() if n in honest}, snapshot, truths, facts)
+    report["scenario"] = scenario.model_dump()
+    report["exit_codes"] = {n: d.exit_codes for n, d in drones.items()}
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
+    png = write_png(out / "map.png", run.world, plans, scenario.duration_s, snapshot, report, tracks)
+    print(summary_table(report))
+    print(f"report: {out / 'report.json'}  map: {png}")
+    return 0 if converged else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarm-sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, help="number of drones (default 50)")
+    parser.add_argument("--duration", type=float, dest="duration_s", help="flight time per drone, s (default 120)")
+    parser.add_argument("--seed", type=int, help="world and routes seed (default 1)")
+    parser.add_argument("--scenario", type=Path, help="a scenario TOML file (faults, network, camera, ...)")
+    parser.add_argument("--out", type=Path, default=Path("swarm-sim-out"), help="run directory (default ./swarm-sim-out)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        scenario = load_scenario(args.scenario, agents=args.agents, duration_s=args.duration_s, seed=args.seed)
+    except ScenarioError as error:
+        print(f"swarm-sim: invalid scenario:\n{error}", file=sys.stderr)
+        return 2
+    if args.out.exists() and any(args.out.iterdir()):
+        print(f"swarm-sim: {args.out} is not empty; choose another --out or remove it", file=sys.stderr)
+        return 2
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return run_sim(scenario, args.out.resolve())

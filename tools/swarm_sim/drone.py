@@ -1,0 +1,122 @@
+"""One simulated drone: the real agent, with a rendered camera and a fake autopilot as its hardware.
+
+`python -m tools.swarm_sim.drone RUN_DIR NAME` reads the run file the simulator wrote, rebuilds the
+fleet plan (deterministic), and runs `Agent` exactly as on a drone: frames through its camera source,
+MAVLink over real UDP. Only the simulator's truth log (the true ground point of each landmark the
+agent claims) is written beside it; the agent never sees the truth.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # 50 of these share two cores
+os.environ.setdefault("MAVLINK20", "1")
+
+import asyncio  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import IO  # noqa: E402
+
+import cv2  # noqa: E402
+
+from drone_agent.runtime.agent import Agent  # noqa: E402
+from drone_agent.runtime.camera_source import CameraSource  # noqa: E402
+from drone_agent.runtime.config import AgentConfig  # noqa: E402
+from drone_agent.runtime.landmarks import Observation  # noqa: E402
+from drone_agent.runtime.logging_setup import configure_logging  # noqa: E402
+from protocol.models import LandmarkDescriptor  # noqa: E402
+from tools.swarm_sim.autopilot import FakeAutopilot, StreamRates  # noqa: E402
+from tools.swarm_sim.camera import SimCamera  # noqa: E402
+from tools.swarm_sim.fleet import DronePlan, plan_fleet  # noqa: E402
+from tools.swarm_sim.render import Camera  # noqa: E402
+from tools.swarm_sim.runfile import RunFile  # noqa: E402
+
+
+def agent_config(run: RunFile, name: str) -> AgentConfig:
+    """The configuration a user would write for this drone."""
+    scenario = run.scenario
+    camera = Camera.from_hfov(scenario.width, scenario.height, scenario.hfov_deg)
+    node = run.nodes[name]
+    return AgentConfig.model_validate({
+        "agent": {"id": name, "swarm": run.swarm, "key_file": node.key_file,
+                  "state_dir": str(run.agent_dir(name) / "state")},
+        "camera": {"source": "sim", "fps": scenario.fps, "width": scenario.width, "height": scenario.height,
+                   "intrinsics": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy}},
+        "mavlink": {"connection": f"udpin:127.0.0.1:{node.mavlink_port}"},
+        "zenoh": {"mode": node.zenoh_mode, "listen": node.listen, "connect": node.connect,
+                  "multicast_scouting": False},
+        "logging": {"level": "INFO"},
+    })
+
+
+class TruthLog:
+    """Appends, for each own landmark, the world point the drone's camera really saw at its bin centre."""
+
+    def __init__(self, plan: DronePlan, camera: Camera, boot_time: float, out: IO[str]) -> None:
+        self.plan, self.camera, self.boot_time, self.out = plan, camera, boot_time, out
+
+    def __call__(self, descriptor: LandmarkDescriptor, observation: Observation) -> None:
+        north, east = self.plan.true_ground_point(observation.captured_at - self.boot_time, self.camera,
+                                                  observation.pixel)[:2]
+        self.out.write(json.dumps({"seq": descriptor.seq, "north": float(north), "east": float(east)}) + "\n")
+        self.out.flush()
+
+
+def landed_after(frames: object, end_time: float) -> object:
+    """The camera's frames until the flight's end (on the camera clock): a landed drone films nothing new."""
+    for image, t in frames:  # type: ignore[attr-defined]
+        if t > end_time:
+            return
+        yield image, t
+
+
+async def fly(run: RunFile, name: str) -> None:
+    """Run the agent and its simulated hardware until SIGTERM."""
+    scenario = run.scenario
+    plan = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)[run.nodes[name].index]
+    node = run.nodes[name]
+    camera = Camera.from_hfov(scenario.width, scenario.height, scenario.hfov_deg)
+    hardware_stop = threading.Event()
+    rates = StreamRates(heartbeat=1.0, attitude=scenario.telemetry_hz, highres_imu=scenario.telemetry_hz,
+                        local_position_ned=scenario.telemetry_hz)
+    autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{node.mavlink_port}", hardware_stop,
+                              system_id=plan.index % 255 + 1, rates=rates, clock=time.time,
+                              boot_time=node.boot_time, seed=plan.index)
+    sim_camera = SimCamera(run.world, plan.route, camera, clock=time.time, boot_time=node.boot_time,
+                           seed=plan.index)
+    end_time = node.boot_time + scenario.duration_s
+    source = CameraSource("sim", live=False, fps=scenario.fps,
+                          reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop), end_time))
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(signum, stop.set)
+    with (run.agent_dir(name) / "truth.jsonl").open("a") as truth:
+        agent = Agent(agent_config(run, name), camera=source,
+                      on_own_landmark=TruthLog(plan, camera, node.boot_time, truth))
+        autopilot.start()
+        try:
+            await agent.run(stop)
+        finally:
+            hardware_stop.set()
+            autopilot.join(timeout=5.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        print("usage: python -m tools.swarm_sim.drone RUN_DIR NAME", file=sys.stderr)
+        return 2
+    cv2.setNumThreads(1)
+    run = RunFile.load(Path(args[0]))
+    configure_logging("INFO")
+    asyncio.run(fly(run, args[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

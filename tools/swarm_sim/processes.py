@@ -1,0 +1,92 @@
+"""The drone processes of a run: started, killed and restarted by PID, their CPU and peak memory read from /proc."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class DroneProcess:
+    """One drone's OS process (and the CPU its earlier, killed incarnations used)."""
+
+    name: str
+    run_dir: Path
+    module: str = "tools.swarm_sim.drone"
+    process: subprocess.Popen[bytes] | None = None
+    earlier_cpu_s: float = 0.0
+    peak_rss_mb: float = 0.0
+    starts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+
+    def start(self) -> None:
+        log = (self.run_dir / "agents" / self.name / "agent.log").open("ab")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", self.module, str(self.run_dir), self.name],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        log.close()
+        self.starts += 1
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def sample(self) -> None:
+        """Fold the current peak RSS into the record (VmHWM: the process's own high-water mark)."""
+        if self.alive and self.process is not None:
+            self.peak_rss_mb = max(self.peak_rss_mb, _status_kb(self.process.pid, "VmHWM") / 1024.0)
+
+    def cpu_s(self) -> float:
+        """CPU seconds (user + system) of every incarnation so far."""
+        current = _cpu_s(self.process.pid) if self.alive and self.process is not None else 0.0
+        return self.earlier_cpu_s + current
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash or a power cut would."""
+        if self.alive and self.process is not None:
+            self.sample()
+            self.earlier_cpu_s += _cpu_s(self.process.pid)
+            self.process.send_signal(signal.SIGKILL)
+            self.exit_codes.append(self.process.wait())
+            self.process = None
+
+    def terminate(self, timeout_s: float = 15.0) -> int | None:
+        """SIGTERM and wait; SIGKILL if it does not stop in time. The exit code (None if never started)."""
+        if self.process is None:
+            return None
+        if self.alive:
+            self.sample()
+            self.earlier_cpu_s += _cpu_s(self.process.pid)
+            self.process.send_signal(signal.SIGTERM)
+        try:
+            code = self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            code = self.process.wait()
+        self.exit_codes.append(code)
+        self.process = None
+        return code
+
+
+def _cpu_s(pid: int) -> float:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+
+
+def _status_kb(pid: int, key: str) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return float(line.split()[1])
+    except OSError:
+        pass
+    return 0.0

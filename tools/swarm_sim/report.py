@@ -1,0 +1,187 @@
+"""The run's report: per-agent and overall figures, accuracy against the truth, a JSON file and a PNG."""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol import models
+from protocol.keys import KeyKind
+from tools.swarm_sim.fleet import DronePlan, fleet_truth
+from tools.swarm_sim.report_png import MapLayers, write_map_png
+from tools.swarm_sim.truth import Frame2D, frame_errors, landmark_rms
+from tools.swarm_sim.world import open_world
+
+GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.DIGEST, KeyKind.SYNC)
+MATCH_TOLERANCE_M = 10.0
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What the simulator saw happen, beside the agents' own reports."""
+
+    wall_s: float
+    converged: bool
+    last_landmark_s: float | None
+    converged_s: float | None
+    cpu_s: Mapping[str, float]
+    peak_rss_mb: Mapping[str, float]
+    tracks: Mapping[str, list[tuple[float, float, float]]]  # Status.position over time, own frame
+
+
+def read_truth(agent_dir: Path) -> dict[int, tuple[float, float]]:
+    """seq -> true world (north, east) of an agent's own landmarks, from its truth log."""
+    path = agent_dir / "truth.jsonl"
+    found: dict[int, tuple[float, float]] = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                found[int(row["seq"])] = (float(row["north"]), float(row["east"]))
+    return found
+
+
+def traffic_in(status: models.Status) -> tuple[int, int]:
+    """Gossip bytes received (landmarks, digests, catch-up) and all bytes received."""
+    gossip = sum(status.traffic[k].bytes_in for k in GOSSIP_KINDS if k in status.traffic)
+    return gossip, sum(t.bytes_in for t in status.traffic.values())
+
+
+def descriptor_bytes(status: models.Status) -> float:
+    """The mean size of the descriptors this agent published (its own puts on lm/)."""
+    out = status.traffic.get(KeyKind.LANDMARK)
+    return out.bytes_out / out.msgs_out if out is not None and out.msgs_out else 0.0
+
+
+def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping[str, dict[int, tuple[float, float]]]
+             ) -> dict[str, Any]:
+    """Frame errors of every aligned origin, and the fused landmarks' RMS after the best rigid fit."""
+    truth = fleet_truth(plans)
+    consensus = snapshot.consensus_origin
+    estimated = {o: Frame2D(f.yaw, f.x, f.y) for o, f in snapshot.frames.items()}
+    errors = frame_errors(truth, consensus, estimated)
+    fused, true_points, matches, correct = [], [], 0, 0
+    for landmark in snapshot.landmarks:
+        points = [truths.get(s.origin, {}).get(s.seq) for s in landmark.sources]
+        known = [p for p in points if p is not None]
+        if not known:
+            continue
+        fused.append(landmark.position[:2])
+        true_points.append(np.mean(known, axis=0))
+        origins = {s.origin for s in landmark.sources}
+        if len(origins) > 1 and len(known) > 1:
+            matches += 1
+            spread = np.max(np.linalg.norm(np.array(known) - np.mean(known, axis=0), axis=1))
+            correct += int(spread <= MATCH_TOLERANCE_M)
+    fit = landmark_rms(np.array(fused), np.array(true_points)) if len(fused) >= 2 else None
+    yaw = [e.yaw_deg for o, e in errors.items() if o != consensus]
+    shift = [e.translation_m for o, e in errors.items() if o != consensus]
+    return {
+        "consensus_origin": consensus,
+        "aligned_origins": len(snapshot.frames),
+        "origins": len(plans),
+        "frame_errors": {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in errors.items()},
+        "max_yaw_error_deg": max(yaw, default=0.0),
+        "max_translation_error_m": max(shift, default=0.0),
+        "wrong_frames": sum(1 for o, e in errors.items() if e.yaw_deg > 5 or e.translation_m > 10),
+        "fused_landmarks": len(snapshot.landmarks),
+        "fused_rms_m": fit.rms_m if fit else None,
+        "cross_drone_matches": matches,
+        "cross_drone_match_precision": correct / matches if matches else None,
+        "consensus_to_world": None if fit is None else [fit.consensus_to_world.yaw_rad,
+                                                        fit.consensus_to_world.tx, fit.consensus_to_world.ty],
+    }
+
+
+def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
+                 snapshot: models.GlobalMap | None, truths: Mapping[str, dict[int, tuple[float, float]]],
+                 facts: RunFacts) -> dict[str, Any]:
+    """Every figure of the run, as one JSON-ready document."""
+    published = {name: s.own_landmarks for name, s in statuses.items()}
+    total = sum(published.values())
+    size = float(np.mean([descriptor_bytes(s) for s in statuses.values() if descriptor_bytes(s)] or [0.0]))
+    agents = {}
+    for name, status in sorted(statuses.items()):
+        gossip_in, all_in = traffic_in(status)
+        minimum = (total - status.own_landmarks) * size
+        agents[name] = {
+            "own_landmarks": status.own_landmarks, "peer_landmarks": status.peer_landmarks,
+            "fused_landmarks": status.fused_landmarks, "map_hash": status.map_hash,
+            "bytes_in_gossip": gossip_in, "bytes_in_all": all_in,
+            "bytes_out": sum(t.bytes_out for t in status.traffic.values()),
+            "ratio_to_minimum": gossip_in / minimum if minimum else None,
+            "rejected": dict(status.rejected), "cpu_s": facts.cpu_s.get(name), "peak_rss_mb": facts.peak_rss_mb.get(name),
+        }
+    ratios = [a["ratio_to_minimum"] for a in agents.values() if a["ratio_to_minimum"] is not None]
+    return {
+        "converged": facts.converged, "wall_s": facts.wall_s,
+        "convergence_after_last_landmark_s": (None if facts.converged_s is None or facts.last_landmark_s is None
+                                              else facts.converged_s - facts.last_landmark_s),
+        "agents_reporting": len(statuses), "landmarks_published": total,
+        "distinct_map_hashes": len({s.map_hash for s in statuses.values()}),
+        "descriptor_bytes": size,
+        "bytes_ratio_to_minimum": {"mean": float(np.mean(ratios)) if ratios else None, "max": max(ratios, default=None)},
+        "peak_rss_mb_max": max(facts.peak_rss_mb.values(), default=None),
+        "cpu_s_total": sum(facts.cpu_s.values()),
+        "accuracy": accuracy(plans, snapshot, truths) if snapshot is not None else None,
+        "agents": agents,
+    }
+
+
+def write_png(path: Path, world_path: Path, plans: list[DronePlan], duration_s: float,
+              snapshot: models.GlobalMap | None, report: Mapping[str, Any],
+              tracks: Mapping[str, list[tuple[float, float, float]]]) -> Path:
+    """The global map over the world: true tracks, estimated tracks and origins, fused landmarks."""
+    world, info = open_world(world_path)
+    times = np.linspace(0.0, duration_s, 400)
+    layers_kwargs: dict[str, Any] = {
+        "true_tracks": {p.name: p.route.track(times)[:, :2] for p in plans},
+        "true_origins": {p.name: p.start for p in plans},
+    }
+    fit = (report.get("accuracy") or {}).get("consensus_to_world")
+    if snapshot is not None and fit is not None:
+        to_world = Frame2D(*fit)
+        layers_kwargs["landmarks"] = to_world.apply(np.array([lm.position[:2] for lm in snapshot.landmarks]))
+        estimated_tracks, estimated_origins = {}, {}
+        for origin, frame in snapshot.frames.items():
+            placed = to_world.compose(Frame2D(frame.yaw, frame.x, frame.y))
+            estimated_origins[origin] = (placed.tx, placed.ty, placed.yaw_rad)
+            own = np.array([p[:2] for p in tracks.get(origin, [])]).reshape(-1, 2)
+            if len(own):
+                estimated_tracks[origin] = placed.apply(own)
+        layers_kwargs["estimated_tracks"] = estimated_tracks
+        layers_kwargs["estimated_origins"] = estimated_origins
+    return write_map_png(path, world, info, MapLayers(**layers_kwargs))
+
+
+def summary_table(report: Mapping[str, Any]) -> str:
+    """The few lines a person reads at the end of a run."""
+    acc = report.get("accuracy") or {}
+    ratio = report["bytes_ratio_to_minimum"]
+
+    def fmt(value: Any, spec: str = ".2f") -> str:
+        return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+    rows = [
+        ("converged", str(report["converged"])),
+        ("wall time", f"{report['wall_s']:.0f} s"),
+        ("agents reporting", str(report["agents_reporting"])),
+        ("landmarks published", str(report["landmarks_published"])),
+        ("distinct map hashes", str(report["distinct_map_hashes"])),
+        ("aligned origins", f"{acc.get('aligned_origins', 0)}/{acc.get('origins', '-')}"),
+        ("max yaw error", f"{fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
+        ("max frame translation error", f"{fmt(acc.get('max_translation_error_m'), '.2f')} m"),
+        ("fused landmark RMS", f"{fmt(acc.get('fused_rms_m'))} m"),
+        ("cross-drone match precision", fmt(acc.get("cross_drone_match_precision"), ".2%")),
+        ("convergence after last landmark", f"{fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),
+        ("bytes in / minimum (mean, max)", f"{fmt(ratio['mean'])}, {fmt(ratio['max'])}"),
+        ("peak RSS per agent (max)", f"{fmt(report['peak_rss_mb_max'], '.0f')} MB"),
+        ("CPU, all agents", f"{report['cpu_s_total']:.0f} s"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k.ljust(width)}  {v}" for k, v in rows)
