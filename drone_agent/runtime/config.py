@@ -185,8 +185,8 @@ class MappingSection(_Section):
 class GossipSection(_Section):
     """Anti-entropy pacing: digests between min and max interval, and catch-up fetch timeout."""
 
-    digest_min_interval_s: Seconds = 1.0
-    digest_max_interval_s: Seconds = 30.0
+    digest_min_interval_s: Seconds = 4.0
+    digest_max_interval_s: Seconds = 64.0
     fetch_timeout_s: Seconds = 5.0
 
     @model_validator(mode="after")

@@ -114,6 +114,7 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
             "fused_landmarks": status.fused_landmarks, "map_hash": status.map_hash,
             "bytes_in_gossip": gossip_in, "bytes_in_all": all_in,
             "bytes_out": sum(t.bytes_out for t in status.traffic.values()),
+            "bytes_in_by_kind": {kind.value: t.bytes_in for kind, t in sorted(status.traffic.items())},
             "ratio_to_minimum": gossip_in / minimum if minimum else None,
             "rejected": dict(status.rejected), "cpu_s": facts.cpu_s.get(name), "peak_rss_mb": facts.peak_rss_mb.get(name),
         }
