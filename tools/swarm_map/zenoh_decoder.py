@@ -1,0 +1,129 @@
+"""The zenoh-cli decoder `swarm`: any payload of ours (or garbage) to one line of JSON, never a traceback.
+
+zenoh-cli calls `decode(key, value)` for every sample. The MAC is checked when a swarm key is found
+in $SWARM_KEY_FILE; otherwise the message is decoded unverified and says "verified": false.
+"""
+from __future__ import annotations
+
+import json
+import os
+from functools import lru_cache
+from typing import Any
+
+import msgpack  # type: ignore[import-untyped]
+
+from protocol import codec
+from protocol.auth import MAC_BYTES, SwarmKeyError, load_swarm_key
+from protocol.errors import ProtocolError, Reason
+from protocol.keys import parse_key
+from protocol.models import MAX_FUSED_LANDMARKS, MAX_IMAGE_BYTES, PROTOCOL_VERSION, MessageKind
+from protocol.wire import decode_body
+
+KEY_FILE_VARIABLE = "SWARM_KEY_FILE"
+_UNPACK_LIMITS: dict[str, Any] = {
+    "use_list": False, "raw": False, "max_str_len": 1024, "max_bin_len": MAX_IMAGE_BYTES,
+    "max_array_len": MAX_FUSED_LANDMARKS, "max_map_len": 0, "max_ext_len": 0,
+}
+
+
+def decode(key: object, value: bytes) -> str:
+    """zenoh-cli's decoder hook: one line of JSON describing `value` received on `key`."""
+    swarm_key, key_error = key_from_environment()
+    try:
+        fields = describe(str(key), value, swarm_key)
+    except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
+        fields = {"key": str(key), "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}
+    if key_error:
+        fields["key_error"] = key_error
+    return json.dumps(fields, separators=(",", ":"), ensure_ascii=True)
+
+
+def key_from_environment() -> tuple[bytes | None, str | None]:
+    """The swarm key named by $SWARM_KEY_FILE, or (None, why not) when it is unset or unusable."""
+    path = os.environ.get(KEY_FILE_VARIABLE, "")
+    return _load_key(path) if path else (None, None)
+
+
+@lru_cache(maxsize=4)
+def _load_key(path: str) -> tuple[bytes | None, str | None]:
+    try:
+        return load_swarm_key(path), None
+    except SwarmKeyError as error:
+        return None, str(error)
+
+
+def describe(key: str, value: bytes, swarm_key: bytes | None) -> dict[str, Any]:
+    """A JSON-ready dict of one payload: the message (blobs summarised) and whether its MAC was verified."""
+    head: dict[str, Any] = {"key": key}
+    if not isinstance(value, (bytes, bytearray, memoryview)):
+        return head | {"verified": False, "error": f"payload is a {type(value).__name__}, not bytes"}
+    data = bytes(value)
+    head["bytes"] = len(data)
+    if data[:1] == b"{":
+        return head | _describe_json(data)
+    try:
+        return head | _describe_envelope(key, data, swarm_key)
+    except ProtocolError as error:
+        return head | {"verified": False, "error": str(error)}
+
+
+def _describe_json(data: bytes) -> dict[str, Any]:
+    """A reply to `?format=json`: already JSON, passed through but never trusted (no MAC)."""
+    try:
+        parsed = json.loads(data)
+    except (UnicodeDecodeError, ValueError) as error:
+        return {"verified": False, "error": f"malformed: not JSON: {str(error)[:80]}"}
+    if not isinstance(parsed, dict):
+        return {"verified": False, "error": "malformed: JSON payload is not an object"}
+    return {"verified": False, "format": "json"} | parsed
+
+
+def _describe_envelope(key: str, data: bytes, swarm_key: bytes | None) -> dict[str, Any]:
+    swarm, author, kind, body = open_unverified(data)
+    verified = False
+    mac_note = "no swarm key ($SWARM_KEY_FILE)"
+    if swarm_key is not None:
+        try:
+            envelope = codec.decode_envelope(data, swarm_key, swarm=swarm, keyexpr=_concrete(key, swarm))
+        except ProtocolError as error:
+            if error.reason is not Reason.BAD_MAC:
+                raise
+            mac_note = "MAC does not match the swarm key"
+        else:
+            return {"verified": True, "swarm": swarm, "author": author} | codec.to_jsonable(envelope.message)
+    message = decode_body(kind, author, body)
+    return {"verified": False, "mac": mac_note, "swarm": swarm, "author": author} | codec.to_jsonable(message)
+
+
+def _concrete(key: str, swarm: str) -> str | None:
+    """The key to check the payload against, or None when it is not one of this swarm's concrete keys."""
+    try:
+        return key if parse_key(key).swarm == swarm else None
+    except ProtocolError:
+        return None
+
+
+def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
+    """The envelope's swarm, author, kind and raw body, without checking the MAC; ProtocolError if malformed."""
+    if len(data) > codec.MAX_PAYLOAD_BYTES:
+        raise ProtocolError(Reason.TOO_LARGE, f"{len(data)} bytes; cap is {codec.MAX_PAYLOAD_BYTES}")
+    if len(data) <= MAC_BYTES:
+        raise ProtocolError(Reason.MALFORMED, f"{len(data)} bytes is too short for an envelope")
+    try:
+        envelope = msgpack.unpackb(data[:-MAC_BYTES], **_UNPACK_LIMITS)
+    except (ValueError, msgpack.UnpackException) as error:
+        raise ProtocolError(Reason.MALFORMED, f"not bounded msgpack: {error or type(error).__name__}") from None
+    if not isinstance(envelope, tuple) or len(envelope) != 5:
+        raise ProtocolError(Reason.MALFORMED, "envelope is not an array of 5 fields")
+    version, kind_code, swarm, author, body = envelope
+    if isinstance(version, bool) or not isinstance(version, int) or version != PROTOCOL_VERSION:
+        raise ProtocolError(Reason.UNSUPPORTED_VERSION, f"version {str(version)[:20]}; this build speaks {PROTOCOL_VERSION}")
+    if isinstance(kind_code, bool) or not isinstance(kind_code, int):
+        raise ProtocolError(Reason.MALFORMED, "envelope kind is not an integer")
+    try:
+        kind = MessageKind(kind_code)
+    except ValueError:
+        raise ProtocolError(Reason.UNKNOWN_KIND, f"message kind {kind_code}") from None
+    if not isinstance(swarm, str) or not isinstance(author, str):
+        raise ProtocolError(Reason.MALFORMED, "envelope swarm or author is not a string")
+    return swarm, author, kind, body
