@@ -1,13 +1,15 @@
 """Mapping benchmark: descriptor matching against an OpenCV loop, global-map rebuild and incremental add.
 
 Prints (one core, OPENBLAS_NUM_THREADS=1, all in the same run):
+- the swarm case (--swarm 50x40): one full build against the per-pair baseline (each pair its own
+  correlation product and RANSAC), and the incremental rebuild after one new descriptor;
 - one new descriptor against 10,000 held ones: HeldDescriptors (held rows normalised once, bin-major,
   only the query's used bins read), the plain dense product, and a loop of
   cv2.compareHist(..., HISTCMP_CORREL) over the same pairs; ratios against the loop;
 - a full one-shot global-map rebuild for 10, 50 and 200 origins x 100 descriptors (seeded synthetic
   survey: origins on a grid of overlapping 300 m windows, 30% wrong histograms, 0.5 m noise);
 - the incremental add of one descriptor at 50 origins (pairs recomputed, then the map rebuilt).
-Usage: python -m tools.bench_mapping [--held N] [--origins 10,50,200] [--repeats N]
+Usage: python -m tools.bench_mapping [--held N] [--origins 10,50,200] [--repeats N] [--swarm 50x40]
 """
 from __future__ import annotations
 
@@ -24,9 +26,10 @@ from collections.abc import Callable  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drone_agent.mapping.global_map import GlobalMapBuilder, build_global_map  # noqa: E402
+from drone_agent.mapping.global_map import GlobalMapBuilder, OriginSet, align_pair, build_global_map  # noqa: E402
 from drone_agent.mapping.landmark import MapLandmark  # noqa: E402
 from drone_agent.mapping.matching import HeldDescriptors  # noqa: E402
+from drone_agent.mapping.params import MappingParams  # noqa: E402
 from drone_agent.mapping.synthetic import observe, random_histograms, random_pose, random_world  # noqa: E402
 from drone_agent.perception.descriptor import normalised  # noqa: E402
 
@@ -71,20 +74,20 @@ def bench_matching(held_count: int, repeats: int, threshold: float = 0.6) -> Non
           f"(target >= {MATCH_RATIO_TARGET:g}x: {verdict}), dense {slow / dense:.0f}x")
 
 
-def survey_landmarks(origins: int, seed: int = 7) -> list[MapLandmark]:
-    """Origins on a grid of overlapping windows, each seeing PER_ORIGIN places of its window."""
+def survey_landmarks(origins: int, seed: int = 7, per_origin: int = PER_ORIGIN) -> list[MapLandmark]:
+    """Origins on a grid of overlapping windows, each seeing `per_origin` places of its window."""
     rng = np.random.default_rng(seed)
     columns = math.ceil(math.sqrt(origins))
     rows = math.ceil(origins / columns)
     extent = (SPACING_M * (rows - 1) + WINDOW_M, SPACING_M * (columns - 1) + WINDOW_M)
-    density = 1.6 * PER_ORIGIN / WINDOW_M ** 2
+    density = 1.6 * per_origin / WINDOW_M ** 2
     world = random_world(rng, int(density * extent[0] * extent[1]), extent)
     landmarks: list[MapLandmark] = []
     for k in range(origins):
         low = np.array([SPACING_M * (k // columns), SPACING_M * (k % columns)])
         inside = np.nonzero(np.all((world.positions[:, :2] >= low) & (world.positions[:, :2] < low + WINDOW_M),
                                    axis=1))[0]
-        seen = np.sort(rng.choice(inside, size=min(PER_ORIGIN, inside.size), replace=False))
+        seen = np.sort(rng.choice(inside, size=min(per_origin, inside.size), replace=False))
         landmarks += observe(world, f"o{k:03d}", seen, random_pose(rng, 500.0), rng, 0.5, 0.3)
     return landmarks
 
@@ -125,8 +128,44 @@ def bench_incremental(origins: int, repeats: int) -> None:
           f"{full / incremental:.0f}x faster")
 
 
-def main(held: int, origin_counts: list[int], repeats: int) -> None:
+def bench_swarm(origins: int, per_origin: int, repeats: int) -> None:
+    """The swarm case: every agent rebuilds origins x per_origin itself. Baseline in the same run: every
+    pair matched with its own correlation product and RANSAC'd, as the builder did before."""
+    landmarks = survey_landmarks(origins, per_origin=per_origin)
+    params = MappingParams()
+    sets = {name: OriginSet.of(name, [lm for lm in landmarks if lm.origin == name])
+            for name in sorted({lm.origin for lm in landmarks})}
+    names = sorted(sets)
+    per_pair = median_ms(lambda: [align_pair(sets[a], sets[b], params) for i, a in enumerate(names)
+                                  for b in names[i + 1:]], max(1, repeats // 2))
+    full = median_ms(lambda: build_global_map(landmarks, params), repeats)
+    builder = GlobalMapBuilder(params)
+    builder.add(landmarks)
+    built = builder.build()
+    rng = np.random.default_rng(5)
+    times, realigned = [], []
+    for k in range(repeats * 4):
+        template = landmarks[int(rng.integers(len(landmarks)))]
+        fresh = MapLandmark(template.origin, 10_000 + k, template.position + rng.normal(0, 0.5, 3),
+                            random_histograms(rng, 1)[0])
+        start = time.perf_counter()
+        builder.add([fresh])
+        builder.build()
+        times.append((time.perf_counter() - start) * 1e3)
+        realigned.append(builder.pairs_realigned)
+    incremental = statistics.median(times)
+    components = len({frame.root for frame in built.frames.values()})
+    print(f"swarm case {origins} origins x {per_origin} descriptors: full build {full:.0f} ms vs the per-pair "
+          f"baseline (matching + RANSAC only) {per_pair:.0f} ms: {per_pair / full:.1f}x; "
+          f"{sum(s.accepted for s in built.pairs.values())} pairs accepted, {components} component(s)")
+    print(f"swarm case incremental add of 1 descriptor: {incremental:.1f} ms median "
+          f"({builder.pairs_recomputed} pairs re-matched, median {statistics.median(realigned):.0f} re-RANSAC'd) "
+          f"vs full build {full:.0f} ms: {full / incremental:.0f}x faster")
+
+
+def main(held: int, origin_counts: list[int], repeats: int, swarm: tuple[int, int]) -> None:
     cv2.setNumThreads(1)
+    bench_swarm(*swarm, repeats)
     bench_matching(held, repeats)
     bench_rebuild(origin_counts)
     bench_incremental(50, repeats)
@@ -137,5 +176,8 @@ if __name__ == "__main__":
     parser.add_argument("--held", type=int, default=10_000)
     parser.add_argument("--origins", default="10,50,200")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--swarm", default="50x40", help="origins x descriptors of the swarm case")
     arguments = parser.parse_args()
-    main(arguments.held, [int(v) for v in arguments.origins.split(",")], arguments.repeats)
+    swarm_origins, _, swarm_each = arguments.swarm.partition("x")
+    main(arguments.held, [int(v) for v in arguments.origins.split(",")], arguments.repeats,
+         (int(swarm_origins), int(swarm_each)))

@@ -20,7 +20,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
-from dataclasses import asdict, dataclass  # noqa: E402
+from dataclasses import asdict, dataclass, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
@@ -290,11 +290,12 @@ def print_report(scenario: Scenario, observed: list[DroneObservations], score: S
     print(f"build: one-shot {full_ms:.1f} ms, incremental after one landmark {incremental_ms:.1f} ms")
 
 
-def main(scenario: Scenario, cache: Path, workers: int = 2, params: MappingParams | None = None) -> Score:
-    """Record (if needed), observe (if needed), build, score and print."""
+def main(scenario: Scenario, cache: Path, workers: int = 2, params: MappingParams | None = None,
+         perception: PerceptionSection | None = None) -> Score:
+    """Record (if needed), observe (if needed), build, score and print (defaults: the agent's config)."""
     camera = Camera.from_hfov()
     plans, root = ensure_recordings(scenario, cache, workers)
-    observed = load_observations(plans, root, PerceptionSection(), camera, workers)
+    observed = load_observations(plans, root, perception or PerceptionSection(), camera, workers)
     chosen = params or mapping_params(MappingSection())
     built, full_ms, incremental_ms = timed_builds(map_landmarks(observed), chosen)
     score = score_map(built, fleet_truth(plans), observed, true_overlaps(plans, scenario.duration_s, camera))
@@ -310,5 +311,23 @@ if __name__ == "__main__":
     parser.add_argument("--fps", type=float, default=10.0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=Path("build/eval_sim_cache"))
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="override a config default (perception.grid=5, mapping.match_threshold=0.7) "
+                             "or a MappingParams field (params.top_k=3); values are JSON")
     args = parser.parse_args()
-    main(Scenario(args.drones, args.duration, args.seed, args.fps), args.cache, args.workers)
+    overrides: dict[str, dict[str, object]] = {"perception": {}, "mapping": {}, "params": {}}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        section, _, field = name.partition(".")
+        if section not in overrides or not field or not value:
+            parser.error(f"--set wants SECTION.FIELD=VALUE with SECTION perception, mapping or params, got {item!r}")
+        try:
+            overrides[section][field] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[section][field] = value
+    try:
+        chosen = replace(mapping_params(MappingSection.model_validate(overrides["mapping"])), **overrides["params"])
+        perception = PerceptionSection.model_validate(overrides["perception"])
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
+    main(Scenario(args.drones, args.duration, args.seed, args.fps), args.cache, args.workers, chosen, perception)

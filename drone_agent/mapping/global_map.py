@@ -13,14 +13,14 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
 from drone_agent.mapping.fusion import FusedLandmark, MatchedPair, PlacedOrigin, fuse_landmarks
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.mapping.matching import match_candidates
+from drone_agent.mapping.matching import candidates_from_scores
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.ransac import AlignmentResult, robust_align
 from drone_agent.mapping.transform import RigidTransform
-from drone_agent.perception.descriptor import normalised
 
 ENCODING_VERSION = 1
 MM = 1000.0
@@ -34,7 +34,7 @@ class OriginSet:
     origin: str
     seqs: np.ndarray
     positions: np.ndarray
-    normalised: np.ndarray
+    rows: HistogramRows
     fingerprint: bytes
 
     @classmethod
@@ -47,7 +47,7 @@ class OriginSet:
         digest = hashlib.blake2b(origin.encode(), digest_size=16)
         for part in (seqs, positions, histograms):
             digest.update(part.tobytes())
-        return cls(origin, seqs, positions, normalised(histograms), digest.digest())
+        return cls(origin, seqs, positions, HistogramRows.of(histograms), digest.digest())
 
 
 @dataclass(frozen=True)
@@ -67,11 +67,12 @@ class PairStats:
 
 @dataclass(frozen=True)
 class PairOutcome:
-    """What the cache keeps per pair: the statistics and the candidate correspondences."""
+    """What the cache keeps per pair: the statistics, the candidates, and what they were computed from."""
 
     stats: PairStats
     match: MatchedPair
     fingerprints: tuple[bytes, bytes]
+    candidate_key: bytes
 
 
 @dataclass(frozen=True)
@@ -96,15 +97,32 @@ def pair_seed(a: str, b: str) -> int:
 
 def align_pair(first: OriginSet, second: OriginSet, params: MappingParams) -> PairOutcome:
     """Candidates by correlation, then the robust estimate of second_from_first (first.origin < second)."""
-    candidates = match_candidates(first.normalised, second.normalised, params.min_correlation,
-                                  params.top_k, params.mutual)
+    return align_scored(first, second, correlations(first.rows, second.rows), params)
+
+
+def _candidate_key(first: OriginSet, second: OriginSet, index_a: np.ndarray, index_b: np.ndarray) -> bytes:
+    """Fingerprint of exactly what RANSAC sees for a pair: the matched positions, in order."""
+    digest = hashlib.blake2b(f"{first.origin}\x00{second.origin}".encode(), digest_size=16)
+    for part in (first.positions[index_a], second.positions[index_b]):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    return digest.digest()
+
+
+def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params: MappingParams,
+                 cached: PairOutcome | None = None) -> PairOutcome:
+    """The pair's outcome from its correlation block; RANSAC is skipped when `cached` saw the same candidates."""
+    candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
+    key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
+    fingerprints = (first.fingerprint, second.fingerprint)
+    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
+    if cached is not None and cached.candidate_key == key:
+        return PairOutcome(cached.stats, match, fingerprints, key)
     rng = np.random.default_rng(pair_seed(first.origin, second.origin))
     result: AlignmentResult = robust_align(first.positions[candidates.index_a],
                                            second.positions[candidates.index_b], params, rng)
     stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
                       result.inliers, result.rms_m, result.transform, result.false_alarms)
-    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
-    return PairOutcome(stats, match, (first.fingerprint, second.fingerprint))
+    return PairOutcome(stats, match, fingerprints, key)
 
 
 def _rounded(values: np.ndarray, scale: float) -> list[int]:
@@ -147,6 +165,7 @@ class GlobalMapBuilder:
         self.duplicates = 0
         self.conflicts = 0
         self.pairs_recomputed = 0
+        self.pairs_realigned = 0
         self.over_cap: dict[str, int] = {}
 
     def add(self, landmarks: Iterable[MapLandmark]) -> int:
@@ -182,19 +201,39 @@ class GlobalMapBuilder:
             held = self._landmarks[origin]
             self.over_cap[origin] = max(0, len(held) - self.params.max_landmarks_per_origin)
             self._origin_sets[origin] = OriginSet.of(origin, held.values(), self.params.max_landmarks_per_origin)
-        self._dirty.clear()
-        self.pairs_recomputed = 0
+        dirty, self._dirty = self._dirty, set()
+        self.pairs_recomputed = self.pairs_realigned = 0
         names = sorted(self._origin_sets)
-        for i, a in enumerate(names):
-            first = self._origin_sets[a]
-            for b in names[i + 1:]:
-                second = self._origin_sets[b]
-                cached = self._pairs.get((a, b))
-                if cached is None or cached.fingerprints != (first.fingerprint, second.fingerprint):
-                    self._pairs[(a, b)] = align_pair(first, second, self.params)
-                    self.pairs_recomputed += 1
+        for origin in sorted(dirty):
+            stale = [other for other in names if other != origin and self._is_stale(origin, other)]
+            if not stale:
+                continue
+            mine = self._origin_sets[origin]
+            block = correlations(mine.rows, _stack([self._origin_sets[o].rows for o in stale]))
+            start = 0
+            for other in stale:
+                size = len(self._origin_sets[other].rows)
+                scores = block[:, start:start + size]
+                start += size
+                first, second = (origin, other) if origin < other else (other, origin)
+                oriented = scores if origin < other else scores.T
+                self._realign(first, second, oriented)
         self._built = self._assemble(names)
         return self._built
+
+    def _is_stale(self, a: str, b: str) -> bool:
+        """True when the pair's cached outcome was computed from other contents of either side."""
+        first, second = (a, b) if a < b else (b, a)
+        cached = self._pairs.get((first, second))
+        return cached is None or cached.fingerprints != (self._origin_sets[first].fingerprint,
+                                                         self._origin_sets[second].fingerprint)
+
+    def _realign(self, a: str, b: str, scores: np.ndarray) -> None:
+        cached = self._pairs.get((a, b))
+        outcome = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
+        self.pairs_recomputed += 1
+        self.pairs_realigned += int(cached is None or cached.candidate_key != outcome.candidate_key)
+        self._pairs[(a, b)] = outcome
 
     def _assemble(self, names: list[str]) -> GlobalMap:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}
@@ -209,6 +248,11 @@ class GlobalMapBuilder:
         canonical = canonical_encoding(frames, fused, pairs, self.params)
         digest = hashlib.blake2b(canonical, digest_size=8).hexdigest()
         return GlobalMap(frames, fused, pairs, digest, canonical)
+
+
+def _stack(rows: list[HistogramRows]) -> HistogramRows:
+    """Several origins' rows as one block, for one correlation product."""
+    return rows[0].stacked_after(rows[1:])
 
 
 def _record_bytes(landmark: MapLandmark) -> bytes:

@@ -34,22 +34,30 @@ def _top_k_mask(scores: np.ndarray, k: int) -> np.ndarray:
 
 def match_candidates(norm_a: np.ndarray, norm_b: np.ndarray, min_correlation: float = 0.6,
                      top_k: int = 1, mutual: bool = True) -> Candidates:
-    """Pairs with correlation >= min_correlation that are in each other's top-k (mutual) or in a's top-k.
+    """Candidates between rows from `descriptor.normalised`; see `candidates_from_scores`."""
+    if norm_a.shape[0] == 0 or norm_b.shape[0] == 0:
+        return candidates_from_scores(np.zeros((norm_a.shape[0], norm_b.shape[0]), dtype=np.float32),
+                                      min_correlation, top_k, mutual)
+    return candidates_from_scores(norm_a @ norm_b.T, min_correlation, top_k, mutual)
 
-    `norm_a`, `norm_b` are rows from `descriptor.normalised`; top_k=1 with mutual=True is mutual-best.
+
+def candidates_from_scores(scores: np.ndarray, min_correlation: float = 0.6, top_k: int = 1,
+                           mutual: bool = True) -> Candidates:
+    """Pairs with correlation >= min_correlation in each other's top-k (mutual) or in either's top-k.
+
+    Both rules are symmetric in a and b; top_k=1 with mutual=True is mutual-best. Many candidates per
+    landmark are affordable: spatial verification in RANSAC sorts the few true ones out.
     """
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
     if not -1.0 <= min_correlation <= 1.0:
         raise ValueError(f"min_correlation must lie in [-1, 1], got {min_correlation}")
-    if norm_a.shape[0] == 0 or norm_b.shape[0] == 0:
+    if scores.shape[0] == 0 or scores.shape[1] == 0:
         empty = np.zeros(0, dtype=np.int64)
         return Candidates(empty, empty.copy(), np.zeros(0, dtype=np.float32))
-    scores = norm_a @ norm_b.T
-    keep = scores >= min_correlation
-    keep &= _top_k_mask(scores, min(top_k, scores.shape[1]))
-    if mutual:
-        keep &= _top_k_mask(scores.T, min(top_k, scores.shape[0])).T
+    rows = _top_k_mask(scores, min(top_k, scores.shape[1]))
+    columns = _top_k_mask(scores.T, min(top_k, scores.shape[0])).T
+    keep = (scores >= min_correlation) & ((rows & columns) if mutual else (rows | columns))
     index_a, index_b = np.nonzero(keep)
     return Candidates(index_a.astype(np.int64), index_b.astype(np.int64), scores[index_a, index_b])
 

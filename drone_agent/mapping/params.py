@@ -11,6 +11,10 @@ from drone_agent.mapping.alignment import Model
 class MappingParams:
     """Matching, robust estimation and fusion settings (defaults: paper's 0.6 threshold, 4-DoF model).
 
+    The 8 m inlier threshold is what two drones' landmarks of one place are apart on the simulator
+    (bins sample the ground at different points), not the sub-metre position noise; mutual=False
+    (each landmark's best match either way) is what the agent uses (tools/eval_sim_merge.py).
+
     max_false_alarms bounds how many transforms as well supported as the one found chance alone would
     yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
     max_landmarks_per_origin caps what one (possibly hostile) origin can cost: its lowest seqs are used.
@@ -20,7 +24,7 @@ class MappingParams:
     min_correlation: float = 0.6
     top_k: int = 1
     mutual: bool = True
-    inlier_threshold_m: float = 3.0
+    inlier_threshold_m: float = 8.0
     min_inliers: int = 4
     iterations: int = 256
     refinements: int = 3

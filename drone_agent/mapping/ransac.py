@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.mapping.alignment import fit_batch, residuals_batch, spread_batch
+from drone_agent.mapping.alignment import Model, fit_batch, residuals_batch, spread_batch
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.transform import RigidTransform
 
@@ -60,10 +60,21 @@ def false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> f
 
 
 def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
-    """Inlier disc area over the horizontal box the matched points of b spread over."""
+    """Probability that an unrelated match lands within `threshold` of its partner by chance.
+
+    The larger of the inlier disc over the box the matched points of b spread over, and how often two
+    distinct matched points of b lie that close: landmarks bunch along flight lines, and a uniform
+    model would call chance alignments along them significant.
+    """
     extent = np.ptp(points_b[:, :2], axis=0)
     disc = math.pi * threshold ** 2
-    return min(1.0, disc / max(float(extent[0] * extent[1]), disc))
+    uniform = min(1.0, disc / max(float(extent[0] * extent[1]), disc))
+    distinct = _distinct_rows(points_b[:, :2])
+    if distinct.shape[0] < 2:
+        return uniform
+    gaps = np.sqrt(np.sum((distinct[:, None, :] - distinct[None, :, :]) ** 2, axis=-1))
+    close = (np.count_nonzero(gaps < threshold) - distinct.shape[0]) / (distinct.shape[0] * (distinct.shape[0] - 1))
+    return max(uniform, float(close))
 
 
 def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) -> np.ndarray:
@@ -73,8 +84,38 @@ def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) 
     return np.argsort(rng.random((iterations, n)), axis=1)[:, :size]
 
 
+def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.ndarray | None:
+    """Minimal 4-DoF samples whose two matches keep their horizontal distance on both sides (within
+    twice the inlier threshold), the best-connected first; None when no pair spreads enough.
+
+    Distances are invariant under yaw + translation, so a sample of two true matches always passes,
+    while most pairs holding a wrong match fail: geometry does the work histograms cannot.
+    """
+    dist_a = np.sqrt(np.sum((a[:, None, :2] - a[None, :, :2]) ** 2, axis=-1))
+    dist_b = np.sqrt(np.sum((b[:, None, :2] - b[None, :, :2]) ** 2, axis=-1))
+    spread = (dist_a >= 2.0 * params.min_spread_m) & (dist_b >= 2.0 * params.min_spread_m)
+    if not np.any(spread):
+        return None
+    consistent = spread & (np.abs(dist_a - dist_b) <= 2.0 * params.inlier_threshold_m)
+    degree = consistent.sum(axis=1)
+    first, second = np.nonzero(np.triu(consistent, k=1))
+    low, high = np.minimum(degree[first], degree[second]), np.maximum(degree[first], degree[second])
+    order = np.lexsort((second, first, -high, -low))[: params.iterations]
+    return np.column_stack([first[order], second[order]]).astype(np.int64)
+
+
+def _distinct_rows(points: np.ndarray) -> np.ndarray:
+    """The distinct rows of an (n, d) float array (bytewise: one landmark matched twice counts once)."""
+    rows = np.ascontiguousarray(points)
+    if rows.shape[0] == 0:
+        return rows
+    keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first = np.unique(keys, return_index=True)
+    return rows[np.sort(first)]
+
+
 def _distinct_count(points: np.ndarray) -> int:
-    return int(np.unique(points, axis=0).shape[0]) if points.size else 0
+    return int(_distinct_rows(points).shape[0])
 
 
 def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingParams,
@@ -88,7 +129,15 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     model, threshold = params.model, params.inlier_threshold_m
     if n < max(params.min_inliers, model.minimal_sample):
         return _rejected(TOO_FEW_CANDIDATES, n)
-    samples = _draw_samples(n, model.minimal_sample, params.iterations, rng)
+    if model is Model.YAW4:
+        verified = _verified_pairs(a, b, params)
+        if verified is None:
+            return _rejected(DEGENERATE, n)
+        if verified.shape[0] == 0:
+            return _rejected(TOO_FEW_INLIERS, n)
+        samples = verified
+    else:
+        samples = _draw_samples(n, model.minimal_sample, params.iterations, rng)
     sample_a, sample_b = a[samples], b[samples]
     usable = ((spread_batch(model, sample_a) >= params.min_spread_m)
               & (spread_batch(model, sample_b) >= params.min_spread_m))
