@@ -158,11 +158,11 @@ class MavlinkSection(_Section):
 class PerceptionSection(_Section):
     """RDE landmark detection (paper III.A) and the duplicate filter."""
 
-    grid: Annotated[int, Field(ge=1, le=16)] = 3
+    grid: Annotated[int, Field(ge=1, le=16)] = 5
     sub_grid: Annotated[int, Field(ge=1, le=16)] = 3
     k_sigma: Annotated[float, Field(gt=0, le=10)] = 1.0
     warmup_frames: Annotated[int, Field(ge=2, le=100000)] = 10
-    duplicate_threshold: Unit = 0.7
+    duplicate_threshold: Unit = 0.99
 
 
 class MappingSection(_Section):

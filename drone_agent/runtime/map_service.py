@@ -36,9 +36,14 @@ class MapResult:
 
 
 def mapping_params(section: object) -> MappingParams:
-    """MappingParams from the config's [mapping] section."""
+    """MappingParams from the config's [mapping] section.
+
+    Candidates are every landmark's best match either way (not mutual-best): on the simulator that
+    aligned every origin with no wrong transform, where mutual-best accepted wrong ones.
+    """
     return MappingParams(
         model=Model.YAW4 if getattr(section, "model") == "4dof" else Model.RIGID6,
+        mutual=False,
         min_correlation=getattr(section, "match_threshold"),
         min_inliers=getattr(section, "min_inliers"),
         iterations=getattr(section, "ransac_iterations"),
