@@ -20,6 +20,8 @@ from protocol.models import MAX_FUSED_LANDMARKS, MAX_IMAGE_BYTES, PROTOCOL_VERSI
 from protocol.wire import decode_body
 
 KEY_FILE_VARIABLE = "SWARM_KEY_FILE"
+JSON_KINDS = frozenset(kind.name.lower() for kind in MessageKind)
+RESERVED_FIELDS = frozenset({"key", "bytes", "verified", "format", "mac", "error", "key_error"})
 _UNPACK_LIMITS: dict[str, Any] = {
     "use_list": False, "raw": False, "max_str_len": 1024, "max_bin_len": MAX_IMAGE_BYTES,
     "max_array_len": MAX_FUSED_LANDMARKS, "max_map_len": 0, "max_ext_len": 0,
@@ -68,14 +70,14 @@ def describe(key: str, value: bytes, swarm_key: bytes | None) -> dict[str, Any]:
 
 
 def _describe_json(data: bytes) -> dict[str, Any]:
-    """A reply to `?format=json`: already JSON, passed through but never trusted (no MAC)."""
+    """A reply to `?format=json`: passed through but never trusted (no MAC); it cannot claim our fields."""
     try:
         parsed = json.loads(data)
     except (UnicodeDecodeError, ValueError) as error:
         return {"verified": False, "error": f"malformed: not JSON: {str(error)[:80]}"}
-    if not isinstance(parsed, dict):
-        return {"verified": False, "error": "malformed: JSON payload is not an object"}
-    return {"verified": False, "format": "json"} | parsed
+    if not isinstance(parsed, dict) or parsed.get("kind") not in JSON_KINDS:
+        return {"verified": False, "error": "malformed: JSON payload is not one of our messages (no known kind)"}
+    return {"verified": False, "format": "json"} | {k: v for k, v in parsed.items() if k not in RESERVED_FIELDS}
 
 
 def _describe_envelope(key: str, data: bytes, swarm_key: bytes | None) -> dict[str, Any]:
