@@ -2,7 +2,7 @@
 
 North is up. Each fused landmark is its frame's thumbnail (outlined in its first source's colour) or a
 dot when no image came; each origin's track is a line in its own colour; a scale bar, a north arrow
-and a legend frame the picture.
+and a legend (naming the origins not aligned with this frame) frame the picture.
 """
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def render_map(layers: MapLayers, thumbnails: Mapping[tuple[str, int], np.ndarra
     everything = np.concatenate([layers.positions, *tracks]) if tracks else layers.positions
     canvas_map = MapCanvas(everything, width, height)
     image = np.full((height, width, 3), BACKGROUND, dtype=np.uint8)
-    colours = drone_colours(layers.origins)
+    colours = drone_colours(sorted(set(layers.origins) | set(layers.unplaced)))
     for origin, track in sorted(layers.tracks.items()):
         _draw_track(image, canvas_map.pixels(track), colours[origin])
     for centre, refs in zip(canvas_map.pixels(layers.positions), layers.sources):
@@ -125,7 +125,7 @@ def _legend(image: np.ndarray, layers: MapLayers, colours: Mapping[str, tuple[in
              f"map {layers.map_hash[:12] or '-'} (from {layers.agent})")
     cv2.putText(image, title, (15, 22), FONT, 0.5, INK, 1, cv2.LINE_AA)
     rows = max(1, (image.shape[0] - 120) // 20)
-    origins = layers.origins
+    origins = sorted(set(layers.origins) | set(layers.unplaced))
     if len(origins) > rows:
         cv2.putText(image, f"+{len(origins) - rows + 1} more origins", (15, 44 + 20 * (rows - 1) + 2), FONT,
                     0.45, INK, 1, cv2.LINE_AA)
@@ -133,5 +133,10 @@ def _legend(image: np.ndarray, layers: MapLayers, colours: Mapping[str, tuple[in
     for row, origin in enumerate(origins):
         y = 44 + 20 * row
         cv2.rectangle(image, (15, y - 10), (31, y + 4), colours[origin], -1)
-        note = "" if origin in layers.tracks else " (no track)"
-        cv2.putText(image, f"{origin}{note}", (38, y + 2), FONT, 0.45, INK, 1, cv2.LINE_AA)
+        cv2.putText(image, f"{origin}{_legend_note(origin, layers)}", (38, y + 2), FONT, 0.45, INK, 1, cv2.LINE_AA)
+
+
+def _legend_note(origin: str, layers: MapLayers) -> str:
+    if origin in layers.unplaced:
+        return " (not aligned: not drawn)"
+    return "" if origin in layers.tracks else " (no track)"
