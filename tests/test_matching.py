@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drone_agent.mapping.matching import HeldDescriptors, match_candidates
+from drone_agent.mapping.matching import HeldDescriptors, candidates_from_scores, match_candidates
 from drone_agent.mapping.synthetic import random_histograms
 from drone_agent.perception.descriptor import normalised
 
@@ -82,3 +82,18 @@ def test_held_descriptors_refuse_bad_histograms_and_flat_queries_match_nothing()
             bank.correlate(bad)
         with pytest.raises(ValueError):
             bank.add(bad)
+
+
+def test_either_way_candidates_are_symmetric_in_the_two_sides() -> None:
+    rng = np.random.default_rng(5)
+    a, b = random_histograms(rng, 25), random_histograms(rng, 18)
+    b[:6] = noisy_copies(rng, a[:6], 8.0)
+    scores = normalised(a) @ normalised(b).T
+    for k, mutual in ((1, False), (2, False), (2, True)):
+        forward = candidates_from_scores(scores, 0.1, k, mutual)
+        backward = candidates_from_scores(scores.T, 0.1, k, mutual)
+        assert (sorted(zip(forward.index_a.tolist(), forward.index_b.tolist()))
+                == sorted(zip(backward.index_b.tolist(), backward.index_a.tolist())))
+    union = candidates_from_scores(scores, 0.1, 1, mutual=False)
+    best = candidates_from_scores(scores, 0.1, 1, mutual=True)
+    assert len(best) < len(union) and set(zip(best.index_a, best.index_b)) <= set(zip(union.index_a, union.index_b))

@@ -162,3 +162,32 @@ def test_a_few_agreeing_matches_lost_among_hundreds_are_not_significant() -> Non
     assert not strict.accepted and strict.reason == NOT_SIGNIFICANT and strict.false_alarms > 1.0
     loose = MappingParams(inlier_threshold_m=10.0, iterations=2000, max_false_alarms=math.inf)
     assert robust_align(a, b, loose, np.random.default_rng(1)).inliers >= 4
+
+
+def test_a_few_true_matches_among_many_wrong_are_found_by_distance_consistency() -> None:
+    """5% true matches: random 2-point samples would almost never draw two; consistent pairs do."""
+    rng = np.random.default_rng(21)
+    truth = random_pose(rng, 300.0)
+    a = np.column_stack([rng.uniform(0, 400, (300, 2)), np.zeros(300)])
+    b = np.column_stack([rng.uniform(-200, 200, (300, 2)), np.zeros(300)])
+    b[:15] = truth.apply(a[:15])
+    result = robust_align(a, b, MappingParams(), np.random.default_rng(0))
+    assert result.accepted and result.inliers >= 15 and np.all(result.inlier_mask[:15])
+    angle, shift = errors(result.transform, truth, a[:15])  # type: ignore[arg-type]
+    assert angle < 0.5 and shift < 0.2
+
+
+def flight_lines(rng: np.random.Generator, count: int, strips: int, spacing: float) -> np.ndarray:
+    """Points bunched along parallel flight lines, as one drone's landmarks are."""
+    line = rng.integers(0, strips, count)
+    return np.column_stack([rng.uniform(0, 220, count), line * spacing + rng.normal(0, 1, count), np.zeros(count)])
+
+
+def test_unrelated_matches_along_flight_lines_are_not_accepted() -> None:
+    """Lines on both sides line up by chance far more often than uniform points would: with chance
+    taken as the inlier disc over the box, all 8 of these were accepted (measured)."""
+    for seed in range(8):
+        rng = np.random.default_rng(300 + seed)
+        a, b = flight_lines(rng, 400, 2, 150.0), flight_lines(rng, 400, 2, 150.0)
+        result = robust_align(a, b, MappingParams(), np.random.default_rng(seed))
+        assert not result.accepted, (seed, result.inliers, result.false_alarms)
