@@ -40,7 +40,14 @@ def add_connection_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--swarm", default="default", help="the swarm id (default: default)")
     group.add_argument("--key-file", default=os.environ.get(KEY_FILE_VARIABLE),
                        help=f"the swarm key, to verify what agents send (default: ${KEY_FILE_VARIABLE})")
-    group.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies (default: 2)")
+    group.add_argument("--timeout", type=_seconds, default=2.0, help="seconds to wait for replies (default: 2)")
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not 0 < value <= 600:
+        raise argparse.ArgumentTypeError(f"must be in (0, 600] seconds, got {text}")
+    return value
 
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:

@@ -6,6 +6,7 @@ reason and left out. When every reply fails the MAC check, the key is wrong: one
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TypeVar
 
@@ -33,7 +34,12 @@ class SwarmClient:
     def alive_agents(self) -> list[str]:
         """The agents whose liveliness token is up, sorted; foreign or malformed tokens are skipped."""
         agents = set()
-        for reply in self.session.liveliness().get(kind_wildcard(self.swarm, KeyKind.ALIVE), timeout=self.timeout):
+        try:
+            replies = list(self.session.liveliness().get(kind_wildcard(self.swarm, KeyKind.ALIVE),
+                                                         timeout=self.timeout))
+        except zenoh.ZError as error:
+            raise SwarmMapError(f"liveliness query failed: {str(error).splitlines()[0][:160]}") from None
+        for reply in replies:
             if reply.ok is None:
                 continue
             try:
@@ -63,14 +69,9 @@ class SwarmClient:
         """Verified messages of type `wanted` answering `selector`; SwarmMapError if all fail the MAC."""
         good: list[M] = []
         bad_mac = 0
-        replies = self.session.get(selector, target=zenoh.QueryTarget.ALL,
-                                   consolidation=zenoh.ConsolidationMode.NONE, timeout=self.timeout)
-        for count, reply in enumerate(replies):
-            if reply.ok is None or count >= MAX_REPLIES:
-                continue
+        for key, payload in self._replies(selector):
             try:
-                message = codec.decode(reply.ok.payload.to_bytes(), self.key, swarm=self.swarm,
-                                       keyexpr=str(reply.ok.key_expr))
+                message = codec.decode(payload, self.key, swarm=self.swarm, keyexpr=key)
             except ProtocolError as error:
                 self.rejected[error.reason.value] += 1
                 bad_mac += error.reason is Reason.BAD_MAC
@@ -83,3 +84,14 @@ class SwarmClient:
             raise SwarmMapError(f"{bad_mac} repl{'y' if bad_mac == 1 else 'ies'} from swarm {self.swarm!r} fail "
                                 f"the MAC check: wrong --key-file for this swarm?")
         return good
+
+    def _replies(self, selector: str) -> Iterator[tuple[str, bytes]]:
+        """(key, payload) of the first MAX_REPLIES good replies; a failed query is a SwarmMapError."""
+        try:
+            replies = self.session.get(selector, target=zenoh.QueryTarget.ALL,
+                                       consolidation=zenoh.ConsolidationMode.NONE, timeout=self.timeout)
+            for count, reply in enumerate(replies):
+                if reply.ok is not None and count < MAX_REPLIES:
+                    yield str(reply.ok.key_expr), reply.ok.payload.to_bytes()
+        except zenoh.ZError as error:
+            raise SwarmMapError(f"query {selector} failed: {str(error).splitlines()[0][:160]}") from None

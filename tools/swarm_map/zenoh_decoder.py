@@ -18,8 +18,8 @@ from protocol.errors import ProtocolError, Reason
 from protocol.keys import parse_key
 from protocol.models import MAX_FUSED_LANDMARKS, MAX_IMAGE_BYTES, PROTOCOL_VERSION, MessageKind
 from protocol.wire import decode_body
+from tools.swarm_map.connection import KEY_FILE_VARIABLE
 
-KEY_FILE_VARIABLE = "SWARM_KEY_FILE"
 JSON_KINDS = frozenset(kind.name.lower() for kind in MessageKind)
 RESERVED_FIELDS = frozenset({"key", "bytes", "verified", "format", "mac", "error", "key_error"})
 _UNPACK_LIMITS: dict[str, Any] = {
@@ -28,8 +28,8 @@ _UNPACK_LIMITS: dict[str, Any] = {
 }
 
 
-def decode(key: object, value: bytes) -> str:
-    """zenoh-cli's decoder hook: one line of JSON describing `value` received on `key`."""
+def decode(key: str, value: bytes) -> str:
+    """zenoh-cli's decoder hook: one line of JSON describing `value` received on `key` (a str or a KeyExpr)."""
     swarm_key, key_error = key_from_environment()
     try:
         fields = describe(str(key), value, swarm_key)
@@ -83,7 +83,7 @@ def _describe_json(data: bytes) -> dict[str, Any]:
 def _describe_envelope(key: str, data: bytes, swarm_key: bytes | None) -> dict[str, Any]:
     swarm, author, kind, body = open_unverified(data)
     verified = False
-    mac_note = "no swarm key ($SWARM_KEY_FILE)"
+    mac_note = f"no swarm key (${KEY_FILE_VARIABLE})"
     if swarm_key is not None:
         try:
             envelope = codec.decode_envelope(data, swarm_key, swarm=swarm, keyexpr=_concrete(key, swarm))
