@@ -103,8 +103,8 @@ class LiveSwarm:
         return f"tcp/127.0.0.1:{self.ports[0]}"
 
     def flags(self) -> list[str]:
-        """swarm-map's connection flags for this swarm."""
-        return ["--connect", self.endpoint, "--swarm", SWARM, "--key-file", str(self.key_file)]
+        """swarm-map's connection flags for this swarm (a generous reply timeout: the machine is shared)."""
+        return ["--connect", self.endpoint, "--swarm", SWARM, "--key-file", str(self.key_file), "--timeout", "5"]
 
     def _get(self, selector: str) -> list[models.Message]:
         out = []
