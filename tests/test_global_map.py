@@ -194,3 +194,21 @@ def test_an_origin_over_the_cap_only_contributes_its_lowest_seqs() -> None:
     kept = [lm for lm in landmarks if lm.seq < 30]
     assert builder.over_cap["o0"] == sum(lm.origin == "o0" for lm in landmarks) - 30
     assert capped.canonical == build_global_map(kept, params).canonical
+
+
+def test_a_landmark_that_changes_no_candidates_reruns_no_ransac() -> None:
+    """Pairs touching the changed origin are re-matched, but RANSAC reruns only where candidates moved."""
+    _, _, landmarks = strip_scene(18, [(0, 300), (200, 500), (400, 700)])
+    stranger = MapLandmark("o1", 999, np.array([250.0, 100.0, 0.0]), np.full(512, 7, dtype=np.uint8))
+    builder = GlobalMapBuilder()
+    builder.add(landmarks)
+    builder.build()
+    assert builder.pairs_realigned == 3
+    builder.add([stranger])
+    after = builder.build()
+    assert builder.pairs_recomputed == 2 and builder.pairs_realigned == 0
+    assert after.canonical == build_global_map(landmarks + [stranger]).canonical
+    echo = MapLandmark("o1", 1000, np.array([260.0, 90.0, 0.0]), landmarks[0].histogram)
+    builder.add([echo])
+    builder.build()
+    assert builder.pairs_realigned >= 1

@@ -1,0 +1,18 @@
+"""The mapping benchmark runs and prints every case (figures are its job, not the test's)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_bench_prints_the_swarm_case_matching_rebuild_and_incremental_rows() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.bench_mapping", "--held", "300", "--origins", "4", "--repeats", "1",
+         "--swarm", "6x20"], cwd=ROOT, capture_output=True, text=True, timeout=240, check=True,
+    )
+    lines = result.stdout.splitlines()
+    assert [line.split()[0] for line in lines] == ["swarm", "swarm", "match", "full", "incremental"]
+    assert "6 origins x 20 descriptors" in lines[0] and "re-RANSAC'd" in lines[1]
