@@ -177,6 +177,15 @@ class AgentProcess:
                 self.process.wait(timeout=10)
         return int(self.process.returncode)
 
+    @property
+    def replayed(self) -> bool:
+        """True once this run's recorded camera ended and its last landmarks were published.
+
+        The agent logs this after the pipeline's final drops; the camera's health says "ended" as
+        soon as the reader has read the last file, while frames may still wait in the pipeline.
+        """
+        return "camera source ended" in self.log_text()
+
     def log_text(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
@@ -243,6 +252,11 @@ class Operator:
         """Every reachable agent's global-map snapshot."""
         return {m.agent: m for m in self._get(KeyKind.MAP) if isinstance(m, models.GlobalMap)}
 
+    def get_raw(self, selector: str) -> list[tuple[str, bytes]]:
+        """The (key, payload) replies to `selector`, undecoded."""
+        replies = self.session.get(selector, timeout=3.0, target=zenoh.QueryTarget.ALL)
+        return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
     def put(self, key: str, payload: bytes) -> None:
         self.session.put(key, payload)
 
@@ -257,15 +271,14 @@ def wait_for(predicate: Callable[[], object], timeout_s: float, every_s: float =
         time.sleep(every_s)
 
 
-def converged(statuses: dict[str, models.Status], names: list[str]) -> bool:
-    """All `names` report, finished their replays, hold every landmark published and one map hash."""
-    if set(names) - set(statuses):
+def converged(statuses: dict[str, models.Status], agents: list[AgentProcess]) -> bool:
+    """All `agents` report, finished their replays, hold every landmark published and one map hash."""
+    if not all(agent.name in statuses and agent.replayed for agent in agents):
         return False
-    chosen = [statuses[name] for name in names]
+    chosen = [statuses[agent.name] for agent in agents]
     total = sum(s.own_landmarks for s in chosen)
     return (
         total > 0
-        and all(s.sources["camera"].detail.startswith("ended") for s in chosen)
         and all(s.own_landmarks + s.peer_landmarks == total for s in chosen)
         and len({s.map_hash for s in chosen}) == 1
         and chosen[0].map_hash != ""
@@ -293,3 +306,22 @@ def held_blobs(state_dir: Path) -> dict[tuple[str, int], bytes]:
     finally:
         db.close()
     return held
+
+
+def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
+    """The global-map hash of a set of descriptors, built here in one go with the default mapping
+    settings: the agents' maps are a pure function of the set they hold, however it arrived."""
+    from drone_agent.mapping import GlobalMapBuilder
+    from drone_agent.runtime.config import MappingSection
+    from drone_agent.runtime.map_service import mapping_params, to_map_landmark
+
+    builder = GlobalMapBuilder(mapping_params(MappingSection()))
+    landmarks = []
+    for (origin, seq), blob in sorted(blobs.items()):
+        descriptor = codec.decode(blob, key, swarm=SWARM, keyexpr=f"swarm/{SWARM}/lm/{origin}/{seq}")
+        assert isinstance(descriptor, models.LandmarkDescriptor)
+        landmark = to_map_landmark(descriptor)
+        assert landmark is not None
+        landmarks.append(landmark)
+    builder.add(landmarks)
+    return builder.build().digest

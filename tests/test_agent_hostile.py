@@ -18,6 +18,7 @@ from agent_harness import (
     Operator,
     converged,
     describe,
+    expected_hash,
     free_port,
     held_blobs,
     record_fleet,
@@ -30,7 +31,7 @@ from protocol import codec, models
 from protocol.keys import digest_key, landmark_key
 
 MAV = mavutil.mavlink
-SETTLE_S = 90.0
+SETTLE_S = 150.0  # a bound, not an expectation: ~5 s here unless others load the 2 cores
 
 
 @pytest.fixture(scope="session")
@@ -78,7 +79,7 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
         for process in honest:
             process.start()
         with Operator(seed, key) as operator:
-            before = wait_for(lambda: (s := operator.statuses()) and converged(s, ["d000", "d001"]) and s, SETTLE_S)
+            before = wait_for(lambda: (s := operator.statuses()) and converged(s, honest) and s, SETTLE_S)
             assert before, describe(operator.statuses())
             hash_before = before["d000"].map_hash
             honest_blob = held_blobs(honest[0].state_dir)[("d000", 0)]
@@ -88,7 +89,7 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
             for key_expr, payload in puts:
                 operator.put(key_expr, payload)
             rogue_done = wait_for(
-                lambda: (s := operator.statuses(rogue_key).get("d002")) and converged({"d002": s}, ["d002"]) and s,
+                lambda: (s := operator.statuses(rogue_key).get("d002")) and converged({"d002": s}, [rogue]) and s,
                 SETTLE_S)
             assert rogue_done, "the rogue agent did not finish its replay"
             floor = len(puts) + rogue_done.own_landmarks  # type: ignore[union-attr]
@@ -113,8 +114,9 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
         for process in [*honest, rogue]:
             assert process.terminate() == 0, process.log_text()[-2000:]
     for process in honest:
-        origins = {origin for origin, _ in held_blobs(process.state_dir)}
-        assert origins == {"d000", "d001"}
+        blobs = held_blobs(process.state_dir)
+        assert {origin for origin, _ in blobs} == {"d000", "d001"}
+        assert expected_hash(blobs, key) == hash_before
 
 
 class MjpegCamera:

@@ -3,8 +3,11 @@ they converge on one global-map hash with every landmark everywhere; a late join
 anti-entropy; a `kill -9`ed agent restarts on its state and loses nothing; SIGTERM flushes state."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from agent_harness import (
@@ -12,6 +15,7 @@ from agent_harness import (
     Operator,
     converged,
     describe,
+    expected_hash,
     free_port,
     held_blobs,
     record_fleet,
@@ -22,7 +26,7 @@ from agent_harness import (
 from protocol import codec, models
 from protocol.keys import KeyKind
 
-SETTLE_S = 90.0  # bound on a swarm settling on this loaded 2-core machine (typically ~10-20 s)
+SETTLE_S = 150.0  # bound on a swarm settling; ~5-15 s here, but minutes when others load the 2 cores
 RECEIVED_KINDS = (KeyKind.LANDMARK, KeyKind.SYNC, KeyKind.DIGEST, KeyKind.ALIVE, KeyKind.IMAGE)
 
 
@@ -41,9 +45,9 @@ def make_agents(names: list[str], fleet: dict[str, Path], home: Path, key_file: 
     ]
 
 
-def settle(operator: Operator, names: list[str]) -> dict[str, models.Status]:
-    """Wait (bounded) for `names` to converge; their statuses, asserted converged."""
-    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, names) and s, SETTLE_S)
+def settle(operator: Operator, agents: list[AgentProcess]) -> dict[str, models.Status]:
+    """Wait (bounded) for `agents` to converge; their statuses, asserted converged."""
+    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents) and s, SETTLE_S)
     last = statuses or operator.statuses()
     assert statuses, f"no convergence within {SETTLE_S}s: {describe(last)}"  # type: ignore[arg-type]
     return statuses  # type: ignore[return-value]
@@ -76,6 +80,19 @@ def received_ratio(statuses: dict[str, models.Status], held: dict[tuple[str, int
     return ratios
 
 
+def check_operator_queries(operator: Operator, key: bytes) -> None:
+    """A landmark's JPEG comes on request for one concrete key only; status also speaks JSON."""
+    [(image_key, payload)] = operator.get_raw("swarm/itest/img/d001/0")
+    image = codec.decode(payload, key, swarm="itest", keyexpr=image_key)
+    assert isinstance(image, models.LandmarkImage) and (image.origin, image.seq) == ("d001", 0)
+    frame = cv2.imdecode(np.frombuffer(image.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert frame is not None and frame.shape == (480, 640, 3)
+    assert operator.get_raw("swarm/itest/img/**") == []  # a wildcard never dumps every image
+    assert operator.get_raw("swarm/itest/img/d001/99999") == []
+    [(_, text)] = operator.get_raw("swarm/itest/status/d002?format=json")
+    assert json.loads(text)["agent"] == "d002"
+
+
 def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_state(
     fleet: dict[str, Path], tmp_path: Path
 ) -> None:
@@ -87,7 +104,7 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
         for agent in first_three:
             agent.start()
         with Operator(agents[0].port, key) as operator:
-            statuses = settle(operator, ["d000", "d001", "d002"])
+            statuses = settle(operator, first_three)
             total = sum(s.own_landmarks for s in statuses.values())
             assert all(s.own_landmarks > 0 for s in statuses.values()), describe(statuses)
             maps = operator.maps()
@@ -100,10 +117,11 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
             ratios = received_ratio(statuses, held)
             print(f"\nbytes received / minimum (every peer descriptor once), 3 agents, {total} landmarks: "
                   + ", ".join(f"{name}={ratio:.3f}x" for name, ratio in sorted(ratios.items())))
+            check_operator_queries(operator, key)
             puts_before = {name: s.traffic[KeyKind.LANDMARK].msgs_out for name, s in statuses.items()}
 
             late.start()  # the others have finished their replays: only anti-entropy can catch it up
-            everyone = settle(operator, ["d000", "d001", "d002", "d003"])
+            everyone = settle(operator, agents)
             assert everyone["d003"].peer_landmarks == total, describe(everyone)
             assert everyone["d003"].traffic[KeyKind.SYNC].bytes_in > 0
             for name, before in puts_before.items():  # nobody re-published its landmarks for the joiner
@@ -115,6 +133,7 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
         assert "agent stopped" in agent.log_text()
     final = check_state(agents, key)
     assert len(final) == sum(s.own_landmarks for s in everyone.values())
+    assert everyone["d000"].map_hash == expected_hash(final, key)
 
 
 def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
@@ -138,7 +157,7 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
 
             victim.extra = {}  # the restarted drone replays its flight again, flat out
             victim.start()
-            statuses = settle(operator, ["d000", "d001"])
+            statuses = settle(operator, agents)
             assert statuses["d001"].own_landmarks > len(own_before), describe(statuses)
         for agent in agents:
             assert agent.terminate() == 0, agent.log_text()[-2000:]
@@ -146,5 +165,6 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
     for seq_key, blob in own_before.items():  # every landmark published before the crash, unchanged
         assert after[seq_key] == blob
     assert len(after) == sum(s.own_landmarks for s in statuses.values())
+    assert statuses["d000"].map_hash == expected_hash(after, key)
     restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered

@@ -132,8 +132,7 @@ def test_sd_notify_ready_watchdog_and_stopping_over_a_real_socket(fleet: dict[st
             pings = [next_datagram() for _ in range(3)]  # every 0.2 s: half of WATCHDOG_USEC
             assert all(ping == "WATCHDOG=1" for ping in pings), pings
             with Operator(agent.port, key) as operator:
-                done = wait_for(lambda: (s := operator.statuses().get("d000")) and
-                                s.sources["camera"].detail.startswith("ended") and s, 60.0)
+                done = wait_for(lambda: agent.replayed and operator.statuses().get("d000"), 60.0)
                 assert done, "replay did not finish"
             second = drone_agent("--config", str(agent.home / "agent.toml"))  # same state dir, same time
             assert second.returncode == 2 and "already in use" in second.stderr, second.stderr
@@ -145,3 +144,19 @@ def test_sd_notify_ready_watchdog_and_stopping_over_a_real_socket(fleet: dict[st
     assert "STATUS=agent d000 stopping" in received[-1].splitlines()
     own = [key for key in held_blobs(agent.state_dir) if key[0] == "d000"]
     assert len(own) == done.own_landmarks > 0  # type: ignore[union-attr]
+
+
+def test_exit_after_replay_stops_by_itself_with_exit_0_and_everything_committed(
+    fleet: dict[str, Path], tmp_path: Path
+) -> None:
+    write_key(tmp_path / "swarm.key")
+    agent = AgentProcess("d001", tmp_path / "d001", tmp_path / "swarm.key", free_port(), [],
+                         camera=str(fleet["d001"] / "frames"), mavlink=str(fleet["d001"] / "flight.tlog"))
+    with running([agent]):
+        agent.start("--exit-after-replay")
+        assert agent.process is not None
+        assert agent.process.wait(timeout=120) == 0, agent.log_text()[-2000:]
+    stopped = [line for line in agent.log_text().splitlines() if "agent stopped id=d001" in line]
+    assert len(stopped) == 1
+    own = len(held_blobs(agent.state_dir))
+    assert own > 0 and f"own={own} " in stopped[0]
