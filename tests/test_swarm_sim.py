@@ -1,0 +1,100 @@
+"""swarm-sim end to end: real agent processes over the simulated world, judged by the report they produce."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tools.swarm_sim.scenario import ScenarioError, load_scenario
+
+# The accuracy every simulator run must reach at the default noise (issue 6).
+MAX_YAW_DEG = 1.0
+MAX_FRAME_TRANSLATION_M = 2.0
+MAX_FUSED_RMS_M = 2.0
+
+
+def run_sim(tmp_path: Path, scenario: str, *args: str, timeout_s: float = 600) -> tuple[int, dict[str, Any], str]:
+    """Run `swarm-sim` as a user would; its exit code, report.json and printed output."""
+    scenario_file = tmp_path / "scenario.toml"
+    scenario_file.write_text(scenario)
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "tools.swarm_sim", "--scenario", str(scenario_file),
+                           "--out", str(out), *args], capture_output=True, text=True, timeout=timeout_s)
+    report = json.loads((out / "report.json").read_text()) if (out / "report.json").exists() else {}
+    return done.returncode, report, done.stdout + done.stderr
+
+
+def truth_seqs(run_dir: Path, name: str) -> list[int]:
+    """The seqs an agent numbered its landmarks with, across every restart, from the simulator's truth log."""
+    lines = (run_dir / "agents" / name / "truth.jsonl").read_text().splitlines()
+    return [json.loads(line)["seq"] for line in lines if line.strip()]
+
+
+def assert_accurate(report: dict[str, Any]) -> None:
+    accuracy = report["accuracy"]
+    assert accuracy["aligned_origins"] == accuracy["origins"], accuracy["frame_errors"]
+    assert accuracy["max_yaw_error_deg"] < MAX_YAW_DEG
+    assert accuracy["max_translation_error_m"] < MAX_FRAME_TRANSLATION_M
+    assert accuracy["fused_rms_m"] < MAX_FUSED_RMS_M
+
+
+def assert_nothing_lost(report: dict[str, Any], run_dir: Path) -> None:
+    """Every landmark published is held by every agent, and no agent ever reused a seq."""
+    total = report["landmarks_published"]
+    assert total > 0
+    for name, agent in report["agents"].items():
+        assert agent["own_landmarks"] + agent["peer_landmarks"] == total, name
+        seqs = truth_seqs(run_dir, name)
+        assert seqs == list(range(len(seqs))), f"{name} numbered its landmarks {seqs}"
+        assert len(seqs) == agent["own_landmarks"], name
+
+
+def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
+    assert load_scenario(None).agents == 50
+    bad = tmp_path / "bad.toml"
+    bad.write_text('agents = 0\nnetwork = "star"\n')
+    with pytest.raises(ScenarioError) as error:
+        load_scenario(bad)
+    assert "agents" in str(error.value) and "network" in str(error.value)
+    partition = tmp_path / "partition.toml"
+    partition.write_text("[faults.partition]\nat_s = 10\nheal_s = 20\n")
+    with pytest.raises(ScenarioError, match="routers"):
+        load_scenario(partition)
+
+
+def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:
+    code, report, output = run_sim(tmp_path, "agents = 5\nduration_s = 90\nbase_port = 18600\n")
+    assert code == 0, output[-3000:]
+    assert report["converged"] and report["distinct_map_hashes"] == 1
+    assert_nothing_lost(report, tmp_path / "run")
+    assert report["bytes_ratio_to_minimum"]["max"] <= 1.3
+    assert_accurate(report)
+    assert (tmp_path / "run" / "map.png").stat().st_size > 10_000
+
+
+def test_partition_healed_and_agent_killed_lose_nothing(tmp_path: Path) -> None:
+    scenario = """
+agents = 4
+duration_s = 60
+network = "routers"
+base_port = 18700
+[faults]
+rogue_agents = 1
+garbage_flooders = 1
+kill = [{agent = 1, at_s = 25, down_s = 8}]
+partition = {at_s = 15, heal_s = 40}
+"""
+    code, report, output = run_sim(tmp_path, scenario)
+    assert code == 0, output[-3000:]
+    assert "fault: kill -9 d001" in output and "fault: heal the partition" in output
+    assert report["converged"] and report["distinct_map_hashes"] == 1
+    assert_nothing_lost(report, tmp_path / "run")
+    assert report["exit_codes"]["d001"][0] == -9  # it really was SIGKILLed, then stopped cleanly
+    honest_codes = [c for name, codes in report["exit_codes"].items() if name.startswith("d") for c in codes[-1:]]
+    assert honest_codes == [0] * 4
+    rejected = [sum(agent["rejected"].values()) for agent in report["agents"].values()]
+    assert all(count > 0 for count in rejected), "the rogue and the flooder must be seen and counted"
