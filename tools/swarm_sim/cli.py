@@ -194,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, dest="duration_s", help="flight time per drone, s (default 120)")
     parser.add_argument("--seed", type=int, help="world and routes seed (default 1)")
     parser.add_argument("--scenario", type=Path, help="a scenario TOML file (faults, network, camera, ...)")
-    parser.add_argument("--out", type=Path, default=Path("swarm-sim-out"), help="run directory (default ./swarm-sim-out)")
+    parser.add_argument("--out", type=Path,
+                        help="run directory, new or empty (default: a new ./swarm-sim-out/run-<time>)")
     return parser
 
 
@@ -205,8 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as error:
         print(f"swarm-sim: invalid scenario:\n{error}", file=sys.stderr)
         return 2
-    if args.out.exists() and any(args.out.iterdir()):
-        print(f"swarm-sim: {args.out} is not empty; choose another --out or remove it", file=sys.stderr)
+    out = args.out or Path("swarm-sim-out") / time.strftime("run-%Y%m%d-%H%M%S")
+    if out.exists() and any(out.iterdir()):
+        print(f"swarm-sim: {out} is not empty; choose another --out or remove it", file=sys.stderr)
         return 2
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return run_sim(scenario, args.out.resolve())
+    return run_sim(scenario, out.resolve())
