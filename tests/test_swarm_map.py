@@ -66,21 +66,26 @@ def test_watch_refreshes_the_table_count_times(swarm: LiveSwarm, capsys: pytest.
 def test_render_writes_a_png_of_the_asked_size_with_thumbnails_and_tracks(
         swarm: LiveSwarm, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png = tmp_path / "map.png"
-    code, out, err = run(capsys, "render", "-o", str(png), "--width", "800", "--height", "600", "--agent", "d000",
-                         "--track-s", "2", "--track-interval", "0.4", *swarm.flags())
-    assert code == 0, err
+    for _ in range(3):  # the flight is live: retry until the map did not change between render and check
+        code, out, err = run(capsys, "render", "-o", str(png), "--width", "800", "--height", "600",
+                             "--agent", "d000", "--track-s", "2", "--track-interval", "0.4", *swarm.flags())
+        assert code == 0, err
+        snapshot = swarm.map_of("d000")
+        assert snapshot is not None
+        if f"map {snapshot.map_hash} of d000" in out:
+            break
+    assert f"map {snapshot.map_hash} of d000" in out
     image = cv2.imread(str(png), cv2.IMREAD_COLOR)
     assert image is not None and image.shape == (600, 800, 3)
     drawn = np.any(image != np.array(BACKGROUND, dtype=np.uint8), axis=2).mean()
     assert drawn > 0.01, f"only {drawn:.2%} of the picture is drawn"
-    snapshot = swarm.map_of("d000")
-    assert snapshot is not None
     reported = out.split("wrote ")[1]
     landmarks = int(reported.split(" landmarks")[0].split(", ")[-1])
     thumbnails = int(reported.split("(")[1].split(" with thumbnails")[0])
-    assert 1 <= landmarks <= len(snapshot.landmarks)
-    assert thumbnails == landmarks  # every landmark is d000's own: its images are all served
-    assert ", 1 tracks" in reported  # d000's own; d001 is not in d000's frame until they align
+    tracks = int(reported.split(" tracks")[0].split(", ")[-1])
+    assert landmarks == len(snapshot.landmarks) >= 1
+    assert thumbnails == landmarks  # both origins are alive and serve every landmark image
+    assert tracks == len(set(snapshot.frames) & set(AGENTS)) >= 1  # each agent in d000's frame has a track
 
 
 def test_export_geojson_holds_every_fused_landmark(swarm: LiveSwarm, tmp_path: Path,
@@ -107,7 +112,8 @@ def test_export_geojson_holds_every_fused_landmark(swarm: LiveSwarm, tmp_path: P
         assert east == pytest.approx(landmark.position[1], abs=0.01)
         assert feature["properties"]["sources"] == [f"{r.origin}/{r.seq}" for r in landmark.sources]
     tracks = [f for f in document["features"] if f["properties"]["kind"] == "track"]
-    assert [t["properties"]["origin"] for t in tracks] == ["d001"]
+    origins = [t["properties"]["origin"] for t in tracks]
+    assert "d001" in origins and set(origins) <= set(snapshot.frames)
 
 
 def test_export_without_a_geographic_origin_is_local_json(swarm: LiveSwarm,

@@ -183,7 +183,8 @@ def run_render(client: SwarmClient, args: argparse.Namespace) -> int:
         raise SwarmMapError("could not encode the picture as PNG")
     _write(args.output, png.tobytes())
     print(f"wrote {args.output}: {args.width}x{args.height}, {len(layers.positions)} landmarks "
-          f"({len(thumbnails)} with thumbnails), {len(layers.tracks)} tracks, frame {layers.consensus_origin}")
+          f"({len(thumbnails)} with thumbnails), {len(layers.tracks)} tracks, frame {layers.consensus_origin}, "
+          f"map {layers.map_hash or '-'} of {layers.agent}")
     _note_rejections(client)
     return 0
 
