@@ -257,7 +257,9 @@ def test_live_mavlink_with_bad_crcs_and_a_vanishing_camera_degrade_the_status_an
 
                 camera.plug()  # both come back: the agent resumes by itself
                 autopilot.garbage_only = False
-                assert wait_for(lambda: healthy(operator), 40.0), sources(operator)
+                recovered = wait_for(lambda: healthy(operator), 40.0)
+                assert recovered, sources(operator)
+                assert recovered["camera"].detail == "ok"  # type: ignore[index]  # no stale error once healthy
                 assert wait_for(lambda: own_landmarks() > own_while_degraded, 40.0)  # and maps again
                 assert autopilot.corrupted > 0
                 print(f"\nrecovered: {describe(operator.statuses())}")

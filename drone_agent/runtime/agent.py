@@ -339,8 +339,9 @@ class Agent:
 
     def _source_health(self) -> dict[str, models.SourceHealth]:
         camera = self.camera.health
-        sources = {"camera": models.SourceHealth(ok=camera.state == "ok",
-                                                 detail=f"{camera.state} {camera.last_error}"[:120].strip())}
+        healthy = camera.state == "ok"  # the last error is history once frames flow again
+        detail = camera.state if healthy else f"{camera.state} {camera.last_error}"
+        sources = {"camera": models.SourceHealth(ok=healthy, detail=detail[:120].strip())}
         if self._mavlink is not None:
             state = self._mavlink.state
             sources["mavlink"] = models.SourceHealth(ok=state is LinkState.LIVE,
