@@ -6,6 +6,7 @@ clock() - boot_time, the same convention as FakeAutopilot, so frames and telemet
 from __future__ import annotations
 
 import math
+import mmap
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +18,9 @@ import numpy as np
 from tools.swarm_sim.render import Camera, render
 from tools.swarm_sim.routes import Route
 from tools.swarm_sim.world import open_world
+
+
+RELEASE_EVERY = 8  # frames between releases of the world's pages
 
 
 class SimCamera:
@@ -34,6 +38,17 @@ class SimCamera:
         self.camera = camera or Camera.from_hfov()
         self.clock = clock
         self.boot_time = clock() if boot_time is None else boot_time
+        self._rendered = 0
+
+    def _release_world_pages(self) -> None:
+        """Unmap the world pages this process touched (they stay in the shared page cache).
+
+        A real drone has no world in memory: without this, every ground tile the camera ever saw would
+        count in the agent's resident memory.
+        """
+        mapping = getattr(self.world, "_mmap", None)
+        if isinstance(mapping, mmap.mmap):
+            mapping.madvise(mmap.MADV_DONTNEED)
 
     def exposure_gain(self, route_t: float) -> float:
         """A slowly wandering auto-exposure gain (1 +- exposure_jitter): real frames of one place differ a little."""
@@ -43,6 +58,9 @@ class SimCamera:
 
     def frame_at(self, route_t: float) -> np.ndarray:
         """The BGR frame at route time route_t, with the exposure gain of that instant."""
+        self._rendered += 1
+        if self._rendered % RELEASE_EVERY == 0:
+            self._release_world_pages()
         pose = self.route.pose_at(route_t)
         frame = render(self.world, self.info, self.camera, pose.position, pose.roll, pose.pitch, pose.yaw)
         if self.exposure_jitter == 0.0:

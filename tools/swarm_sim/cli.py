@@ -177,7 +177,8 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     truths = {name: read_truth(run.agent_dir(name)) for name in honest}
     facts = RunFacts(wall_s=wall, converged=converged, last_landmark_s=progress.last_landmark_at,
                      converged_s=progress.converged_at, cpu_s=facts_cpu,
-                     peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest}, tracks=tracks)
+                     peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest},
+                     peak_pss_mb={n: d.peak_pss_mb for n, d in drones.items() if n in honest})
     report = build_report(plans, {n: s for n, s in statuses.items() if n in honest}, snapshot, truths, facts)
     report["scenario"] = scenario.model_dump()
     report["exit_codes"] = {n: d.exit_codes for n, d in drones.items()}

@@ -21,6 +21,7 @@ class DroneProcess:
     process: subprocess.Popen[bytes] | None = None
     earlier_cpu_s: float = 0.0
     peak_rss_mb: float = 0.0
+    peak_pss_mb: float = 0.0  # the process's fair share of shared pages: what N agents really cost
     starts: int = 0
     exit_codes: list[int] = field(default_factory=list)
 
@@ -40,7 +41,9 @@ class DroneProcess:
     def sample(self) -> None:
         """Fold the current peak RSS into the record (VmHWM: the process's own high-water mark)."""
         if self.alive and self.process is not None:
-            self.peak_rss_mb = max(self.peak_rss_mb, _status_kb(self.process.pid, "VmHWM") / 1024.0)
+            pid = self.process.pid
+            self.peak_rss_mb = max(self.peak_rss_mb, _field_kb(f"/proc/{pid}/status", "VmHWM") / 1024.0)
+            self.peak_pss_mb = max(self.peak_pss_mb, _field_kb(f"/proc/{pid}/smaps_rollup", "Pss") / 1024.0)
 
     def cpu_s(self) -> float:
         """CPU seconds (user + system) of every incarnation so far."""
@@ -82,9 +85,9 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
 
 
-def _status_kb(pid: int, key: str) -> float:
+def _field_kb(path: str, key: str) -> float:
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        for line in Path(path).read_text().splitlines():
             if line.startswith(key + ":"):
                 return float(line.split()[1])
     except OSError:

@@ -31,7 +31,7 @@ class RunFacts:
     converged_s: float | None
     cpu_s: Mapping[str, float]
     peak_rss_mb: Mapping[str, float]
-    tracks: Mapping[str, list[tuple[float, float, float]]]  # Status.position over time, own frame
+    peak_pss_mb: Mapping[str, float]
 
 
 def read_truth(agent_dir: Path) -> dict[int, tuple[float, float]]:
@@ -117,6 +117,7 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
             "bytes_in_by_kind": {kind.value: t.bytes_in for kind, t in sorted(status.traffic.items())},
             "ratio_to_minimum": gossip_in / minimum if minimum else None,
             "rejected": dict(status.rejected), "cpu_s": facts.cpu_s.get(name), "peak_rss_mb": facts.peak_rss_mb.get(name),
+            "peak_pss_mb": facts.peak_pss_mb.get(name),
         }
     ratios = [a["ratio_to_minimum"] for a in agents.values() if a["ratio_to_minimum"] is not None]
     return {
@@ -128,6 +129,7 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
         "descriptor_bytes": size,
         "bytes_ratio_to_minimum": {"mean": float(np.mean(ratios)) if ratios else None, "max": max(ratios, default=None)},
         "peak_rss_mb_max": max(facts.peak_rss_mb.values(), default=None),
+        "peak_pss_mb_max": max(facts.peak_pss_mb.values(), default=None),
         "cpu_s_total": sum(facts.cpu_s.values()),
         "accuracy": accuracy(plans, snapshot, truths) if snapshot is not None else None,
         "agents": agents,
@@ -181,7 +183,8 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("cross-drone match precision", fmt(acc.get("cross_drone_match_precision"), ".2%")),
         ("convergence after last landmark", f"{fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),
         ("bytes in / minimum (mean, max)", f"{fmt(ratio['mean'])}, {fmt(ratio['max'])}"),
-        ("peak RSS per agent (max)", f"{fmt(report['peak_rss_mb_max'], '.0f')} MB"),
+        ("peak RSS / PSS per agent (max)",
+         f"{fmt(report['peak_rss_mb_max'], '.0f')} / {fmt(report['peak_pss_mb_max'], '.0f')} MB"),
         ("CPU, all agents", f"{report['cpu_s_total']:.0f} s"),
     ]
     width = max(len(k) for k, _ in rows)
