@@ -23,7 +23,7 @@ import zenoh
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
 from protocol import codec
-from protocol.keys import KeyKind, digest_key, landmark_key
+from protocol.keys import KeyKind, digest_key, landmark_key, sync_key
 from protocol.models import Digest, LandmarkDescriptor, SyncRequest
 
 SWARM = "test"
@@ -308,3 +308,26 @@ def test_peers_in_separate_processes_put_answer_directed_syncs_and_vanish_on_sig
 
 if __name__ == "__main__":
     _child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
+
+
+def test_a_querier_refusing_replies_on_other_keys_is_counted_and_the_batch_goes_on() -> None:
+    """A plain `zenoh get` on sync/<agent> (no accept_replies=ANY) cannot take replies on lm/ keys."""
+
+    async def main() -> None:
+        with links(2) as [(a, ra), (b, rb)]:
+            b.serve(KeyKind.SYNC, sync_server("a1", range(3)))
+            assert await until(lambda: ra.alive() == {"a1"} and rb.alive() == {"a0"})
+            request = codec.encode(SyncRequest(requester="a0", origin="a1", ranges=({"first": 0, "last": 2},)),
+                                   KEY, swarm=SWARM)
+            session = a._require_session()
+            replies: list[object] = []
+            for _ in range(20):  # bounded: the queryable's declaration may still be on its way
+                replies = await asyncio.to_thread(
+                    lambda: [r for r in session.get(sync_key(SWARM, "a1"), payload=request, timeout=1.0) if r.ok])
+                if b.rejected["reply_refused"]:
+                    break
+            assert replies == [] and b.rejected["reply_refused"] >= 1
+            a.put(landmark_key(SWARM, "a0", 7), encoded("a0", 7))
+            assert await until(lambda: any(r.key.seq == 7 for r in rb.landmarks))
+
+    asyncio.run(main())

@@ -334,7 +334,12 @@ class ZenohLink:
                 LOG.exception("the %s queryable handler failed", kind.value)
                 return
             for reply_key, reply_payload in replies:
-                query.reply(reply_key, reply_payload)
+                try:
+                    query.reply(reply_key, reply_payload)
+                except zenoh.ZError as error:  # e.g. sync replies on lm/ keys to a querier that did not
+                    # accept replies on other keys: that querier's choice, never a reason to stop the batch
+                    self._reject("reply_refused", UNKNOWN_PEER, str(error))
+                    return
                 self._count_out(kind, len(reply_payload))
         finally:
             query.drop()  # type: ignore[no-untyped-call]
