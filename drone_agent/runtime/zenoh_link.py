@@ -289,12 +289,16 @@ class ZenohLink:
             self._wake_pending = False
         self.wakeups += 1
         for tag, item in batch:
-            if tag == "sample":
-                self._handle_sample(item)  # type: ignore[arg-type]
-            elif tag == "alive":
-                self._handle_alive(item)  # type: ignore[arg-type]
-            else:
-                self._handle_query(*item)  # type: ignore[misc]
+            try:
+                if tag == "sample":
+                    self._handle_sample(item)  # type: ignore[arg-type]
+                elif tag == "alive":
+                    self._handle_alive(item)  # type: ignore[arg-type]
+                else:
+                    self._handle_query(*item)  # type: ignore[misc]
+            except Exception:  # a bug on our side must cost one message, not the rest of the batch
+                self.handler_errors += 1
+                LOG.exception("handling a %s from the Zenoh link failed", tag)
 
     def _handle_sample(self, sample: zenoh.Sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
