@@ -113,6 +113,19 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     return Envelope(version, kind, envelope_swarm, author, message, mac)
 
 
+def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
+    """The envelope's swarm, author, kind and raw body WITHOUT checking the MAC: for display tools only.
+
+    Size cap and bounded msgpack still apply; ProtocolError if malformed.
+    """
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(Reason.TOO_LARGE, f"{len(data)} bytes; cap is {MAX_PAYLOAD_BYTES}")
+    if len(data) <= MAC_BYTES:
+        raise ProtocolError(Reason.MALFORMED, f"{len(data)} bytes is too short for an envelope")
+    _, kind, swarm, author, body = _unpack_envelope(bytes(data[:-MAC_BYTES]))
+    return swarm, author, kind, body
+
+
 def _expectations(keyexpr: str | None, swarm: str) -> tuple[MessageKind | None, str | None, int | None]:
     """What a payload on `keyexpr` must be: its kind, its author (None for sync queries) and its seq."""
     if keyexpr is None:

@@ -10,22 +10,17 @@ import os
 from functools import lru_cache
 from typing import Any
 
-import msgpack  # type: ignore[import-untyped]
 
 from protocol import codec
-from protocol.auth import MAC_BYTES, SwarmKeyError, load_swarm_key
+from protocol.auth import SwarmKeyError, load_swarm_key
 from protocol.errors import ProtocolError, Reason
 from protocol.keys import parse_key
-from protocol.models import MAX_FUSED_LANDMARKS, MAX_IMAGE_BYTES, PROTOCOL_VERSION, MessageKind
+from protocol.models import MessageKind
 from protocol.wire import decode_body
 from tools.swarm_map.connection import KEY_FILE_VARIABLE
 
 JSON_KINDS = frozenset(kind.name.lower() for kind in MessageKind)
 RESERVED_FIELDS = frozenset({"key", "bytes", "verified", "format", "mac", "error", "key_error"})
-_UNPACK_LIMITS: dict[str, Any] = {
-    "use_list": False, "raw": False, "max_str_len": 1024, "max_bin_len": MAX_IMAGE_BYTES,
-    "max_array_len": MAX_FUSED_LANDMARKS, "max_map_len": 0, "max_ext_len": 0,
-}
 
 
 def decode(key: str, value: bytes) -> str:
@@ -81,8 +76,7 @@ def _describe_json(data: bytes) -> dict[str, Any]:
 
 
 def _describe_envelope(key: str, data: bytes, swarm_key: bytes | None) -> dict[str, Any]:
-    swarm, author, kind, body = open_unverified(data)
-    verified = False
+    swarm, author, kind, body = codec.open_unverified(data)
     mac_note = f"no swarm key (${KEY_FILE_VARIABLE})"
     if swarm_key is not None:
         try:
@@ -105,27 +99,3 @@ def _concrete(key: str, swarm: str) -> str | None:
         return None
 
 
-def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
-    """The envelope's swarm, author, kind and raw body, without checking the MAC; ProtocolError if malformed."""
-    if len(data) > codec.MAX_PAYLOAD_BYTES:
-        raise ProtocolError(Reason.TOO_LARGE, f"{len(data)} bytes; cap is {codec.MAX_PAYLOAD_BYTES}")
-    if len(data) <= MAC_BYTES:
-        raise ProtocolError(Reason.MALFORMED, f"{len(data)} bytes is too short for an envelope")
-    try:
-        envelope = msgpack.unpackb(data[:-MAC_BYTES], **_UNPACK_LIMITS)
-    except (ValueError, msgpack.UnpackException) as error:
-        raise ProtocolError(Reason.MALFORMED, f"not bounded msgpack: {error or type(error).__name__}") from None
-    if not isinstance(envelope, tuple) or len(envelope) != 5:
-        raise ProtocolError(Reason.MALFORMED, "envelope is not an array of 5 fields")
-    version, kind_code, swarm, author, body = envelope
-    if isinstance(version, bool) or not isinstance(version, int) or version != PROTOCOL_VERSION:
-        raise ProtocolError(Reason.UNSUPPORTED_VERSION, f"version {str(version)[:20]}; this build speaks {PROTOCOL_VERSION}")
-    if isinstance(kind_code, bool) or not isinstance(kind_code, int):
-        raise ProtocolError(Reason.MALFORMED, "envelope kind is not an integer")
-    try:
-        kind = MessageKind(kind_code)
-    except ValueError:
-        raise ProtocolError(Reason.UNKNOWN_KIND, f"message kind {kind_code}") from None
-    if not isinstance(swarm, str) or not isinstance(author, str):
-        raise ProtocolError(Reason.MALFORMED, "envelope swarm or author is not a string")
-    return swarm, author, kind, body
