@@ -191,3 +191,17 @@ def test_unrelated_matches_along_flight_lines_are_not_accepted() -> None:
         a, b = flight_lines(rng, 400, 2, 150.0), flight_lines(rng, 400, 2, 150.0)
         result = robust_align(a, b, MappingParams(), np.random.default_rng(seed))
         assert not result.accepted, (seed, result.inliers, result.false_alarms)
+
+
+def test_matches_bunched_in_a_corner_pin_no_heading_and_are_refused() -> None:
+    """Significant and right at the corner, but half a metre of noise over 5 m of spread is degrees of yaw."""
+    rng = np.random.default_rng(31)
+    truth = random_pose(rng, 300.0)
+    corner = np.column_stack([rng.uniform(0, 12, (12, 2)), np.zeros(12)])
+    spread = np.column_stack([rng.uniform(0, 200, (12, 2)), np.zeros(12)])
+    params = MappingParams(max_yaw_sigma_deg=1.0, inlier_threshold_m=1.5)
+    for a, accepted in ((corner, False), (spread, True)):
+        b = truth.apply(a) + np.column_stack([rng.normal(0, 0.4, (12, 2)), np.zeros(12)])
+        result = robust_align(a, b, params, np.random.default_rng(0))
+        assert result.accepted is accepted
+        assert result.reason == ("accepted" if accepted else "ill_conditioned")

@@ -9,20 +9,22 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Iterable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from drone_agent.mapping.correlation import HistogramRows, correlations
-from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
+from drone_agent.mapping.frame_graph import Edge, OriginFrame
 from drone_agent.mapping.fusion import FusedLandmark, MatchedPair, PlacedOrigin, fuse_landmarks
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.matching import candidates_from_scores
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.ransac import AlignmentResult, robust_align
+from drone_agent.mapping.refine import EdgeMatches, place_and_refine
 from drone_agent.mapping.transform import RigidTransform
 
 ENCODING_VERSION = 1
+INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 MM = 1000.0
 MICRO = 1_000_000.0
 
@@ -73,6 +75,13 @@ class PairOutcome:
     match: MatchedPair
     fingerprints: tuple[bytes, bytes]
     candidate_key: bytes
+    inlier_mask: np.ndarray  # over the candidates, in order (their indices shift when seqs are inserted)
+
+    @property
+    def inliers(self) -> MatchedPair:
+        """The accepted transform's inlier matches (none when rejected)."""
+        return MatchedPair(self.match.a, self.match.b, self.match.index_a[self.inlier_mask],
+                           self.match.index_b[self.inlier_mask])
 
 
 @dataclass(frozen=True)
@@ -116,13 +125,14 @@ def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params
     fingerprints = (first.fingerprint, second.fingerprint)
     match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
     if cached is not None and cached.candidate_key == key:
-        return PairOutcome(cached.stats, match, fingerprints, key)
+        return PairOutcome(cached.stats, match, fingerprints, key, cached.inlier_mask)
     rng = np.random.default_rng(pair_seed(first.origin, second.origin))
     result: AlignmentResult = robust_align(first.positions[candidates.index_a],
                                            second.positions[candidates.index_b], params, rng)
     stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
                       result.inliers, result.rms_m, result.transform, result.false_alarms)
-    return PairOutcome(stats, match, fingerprints, key)
+    mask = result.inlier_mask if result.accepted else np.zeros(len(candidates), dtype=bool)
+    return PairOutcome(stats, match, fingerprints, key, mask)
 
 
 def _rounded(values: np.ndarray, scale: float) -> list[int]:
@@ -239,7 +249,10 @@ class GlobalMapBuilder:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}
         edges = [Edge(s.a, s.b, s.inliers, s.b_from_a) for s in pairs.values()
                  if s.accepted and s.b_from_a is not None]
-        frames = place_origins(names, edges)
+        matches = {(e.a, e.b): self._edge_matches(self._pairs[(e.a, e.b)].inliers) for e in edges}
+        frames, dropped = place_and_refine(names, edges, matches, self.params.inlier_threshold_m)
+        for key in dropped:
+            pairs[key] = replace(pairs[key], accepted=False, reason=INCONSISTENT)
         placed = {name: PlacedOrigin(frames[name].root, self._origin_sets[name].seqs,
                                      frames[name].root_from_origin.apply(self._origin_sets[name].positions))
                   for name in names}
@@ -248,6 +261,11 @@ class GlobalMapBuilder:
         canonical = canonical_encoding(frames, fused, pairs, self.params)
         digest = hashlib.blake2b(canonical, digest_size=8).hexdigest()
         return GlobalMap(frames, fused, pairs, digest, canonical)
+
+
+    def _edge_matches(self, inliers: MatchedPair) -> EdgeMatches:
+        return EdgeMatches(inliers.a, inliers.b, self._origin_sets[inliers.a].positions[inliers.index_a],
+                           self._origin_sets[inliers.b].positions[inliers.index_b])
 
 
 def _stack(rows: list[HistogramRows]) -> HistogramRows:

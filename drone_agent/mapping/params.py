@@ -17,6 +17,8 @@ class MappingParams:
 
     max_false_alarms bounds how many transforms as well supported as the one found chance alone would
     yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
+    max_yaw_sigma_deg refuses pairs whose matches pin the heading down too loosely (a shared corner);
+    math.inf (the default) leaves it to the other tests.
     max_landmarks_per_origin caps what one (possibly hostile) origin can cost: its lowest seqs are used.
     """
 
@@ -31,6 +33,7 @@ class MappingParams:
     min_spread_m: float = 1.0
     fusion_radius_m: float = 3.0
     max_false_alarms: float = 1.0
+    max_yaw_sigma_deg: float = math.inf
     max_landmarks_per_origin: int = 5000
 
     def __post_init__(self) -> None:
@@ -46,5 +49,7 @@ class MappingParams:
             value = float(getattr(self, name))
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
+        if not self.max_yaw_sigma_deg > 0:
+            raise ValueError(f"max_yaw_sigma_deg must be > 0 (math.inf disables), got {self.max_yaw_sigma_deg}")
         if not self.max_false_alarms > 0:
             raise ValueError(f"max_false_alarms must be > 0 (math.inf disables), got {self.max_false_alarms}")

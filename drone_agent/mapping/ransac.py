@@ -15,6 +15,7 @@ TOO_FEW_CANDIDATES = "too_few_candidates"
 DEGENERATE = "degenerate"
 TOO_FEW_INLIERS = "too_few_inliers"
 NOT_SIGNIFICANT = "not_significant"
+ILL_CONDITIONED = "ill_conditioned"
 ACCEPTED = "accepted"
 
 
@@ -57,6 +58,17 @@ def false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> f
     peak = max(terms)
     log_tail = peak + math.log(sum(math.exp(t - peak) for t in terms))
     return math.comb(candidates, sample) * math.exp(log_tail)
+
+
+def yaw_sigma_deg(rms_m: float, spread_m: float, support: int) -> float:
+    """Standard error of a fitted yaw (degrees): residual RMS over the matches' spread, over sqrt(n).
+
+    Two drones sharing only a corner of ground agree on a point, not on a heading: such a pair would
+    carry a yaw error of degrees (metres at its origin) however significant its matches are.
+    """
+    if not (support > 0 and spread_m > 0 and math.isfinite(rms_m)):
+        return math.inf
+    return math.degrees(rms_m / (spread_m * math.sqrt(support)))
 
 
 def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
@@ -170,5 +182,7 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
         return _rejected(DEGENERATE, n, support, rms, alarms, inliers)
     if alarms > params.max_false_alarms:
         return _rejected(NOT_SIGNIFICANT, n, support, rms, alarms, inliers)
+    if yaw_sigma_deg(rms, spread_batch(model, b[inliers][None])[0], support) > params.max_yaw_sigma_deg:
+        return _rejected(ILL_CONDITIONED, n, support, rms, alarms, inliers)
     transform = RigidTransform(rotation[0], translation[0])
     return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers, alarms)

@@ -1,0 +1,127 @@
+"""Joint 4-DoF refinement of a component's frames over every accepted pair's inlier matches.
+
+The spanning tree places each origin through one chain, so chain errors add up; where accepted pairs
+close loops, a least-squares fit of all frames to all inlier matches at once spreads them out. A pair
+that the joint fit cannot reconcile with the others (a wrong transform that passed its own test) is
+dropped, worst first, and the fit is redone without it. Pure and deterministic: sorted inputs only.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
+from drone_agent.mapping.transform import RigidTransform, yaw_rotation
+
+GAUSS_NEWTON_ROUNDS = 5
+
+
+@dataclass(frozen=True)
+class EdgeMatches:
+    """An accepted pair's inlier matches: points of a and of b, each in its own origin's frame."""
+
+    a: str
+    b: str
+    points_a: np.ndarray
+    points_b: np.ndarray
+
+
+def _yaw_and_xy(transform: RigidTransform) -> np.ndarray:
+    return np.array([transform.yaw, float(transform.translation[0]), float(transform.translation[1])])
+
+
+def _world(state: np.ndarray, index: int, points: np.ndarray) -> np.ndarray:
+    yaw, x, y = state[index]
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.column_stack([c * points[:, 0] - s * points[:, 1] + x, s * points[:, 0] + c * points[:, 1] + y])
+
+
+def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches]) -> np.ndarray:
+    """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put)."""
+    unknowns = 3 * (state.shape[0] - 1)
+    for _ in range(GAUSS_NEWTON_ROUNDS):
+        normal = np.zeros((unknowns, unknowns))
+        gradient = np.zeros(unknowns)
+        for edge in edges:
+            rows = []
+            residual = _world(state, slot[edge.a], edge.points_a) - _world(state, slot[edge.b], edge.points_b)
+            for name, points, sign in ((edge.a, edge.points_a, 1.0), (edge.b, edge.points_b, -1.0)):
+                k = slot[name]
+                if k == 0:
+                    continue
+                yaw = state[k, 0]
+                c, s = math.cos(yaw), math.sin(yaw)
+                jacobian = np.zeros((points.shape[0], 2, unknowns))
+                column = 3 * (k - 1)
+                jacobian[:, 0, column] = sign * (-s * points[:, 0] - c * points[:, 1])
+                jacobian[:, 1, column] = sign * (c * points[:, 0] - s * points[:, 1])
+                jacobian[:, 0, column + 1] = sign
+                jacobian[:, 1, column + 2] = sign
+                rows.append(jacobian)
+            if not rows:
+                continue
+            stacked = np.sum(rows, axis=0).reshape(-1, unknowns)
+            normal += stacked.T @ stacked
+            gradient += stacked.T @ residual.reshape(-1)
+        step = np.linalg.lstsq(normal, -gradient, rcond=None)[0]
+        state = state.copy()
+        state[1:] += step.reshape(-1, 3)
+        if float(np.max(np.abs(step))) < 1e-9:
+            break
+    return state
+
+
+def edge_rms(state: np.ndarray, slot: Mapping[str, int], edge: EdgeMatches) -> float:
+    """RMS horizontal disagreement of one pair's inlier matches under the joint frames."""
+    gap = _world(state, slot[edge.a], edge.points_a) - _world(state, slot[edge.b], edge.points_b)
+    return float(np.sqrt(np.mean(np.sum(gap ** 2, axis=1))))
+
+
+def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: Sequence[EdgeMatches]
+             ) -> tuple[dict[str, OriginFrame], list[float]]:
+    """One component's frames fitted to all its edges at once, and each edge's RMS under that fit."""
+    names = sorted(members)
+    slot = {name: i for i, name in enumerate(names)}
+    initial = np.array([_yaw_and_xy(frames[name].root_from_origin) for name in names])
+    state = _solve(initial, slot, edges)
+    refined = {}
+    for name in names:
+        yaw, x, y = state[slot[name]]
+        z = float(frames[name].root_from_origin.translation[2])
+        transform = RigidTransform(yaw_rotation(float(yaw)), np.array([x, y, z]))
+        refined[name] = OriginFrame(name, frames[name].root, transform, frames[name].parent)
+    return refined, [edge_rms(state, slot, edge) for edge in edges]
+
+
+def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mapping[tuple[str, str], EdgeMatches],
+                     tolerance_m: float) -> tuple[dict[str, OriginFrame], list[tuple[str, str]]]:
+    """Frames along the strongest chains, refined jointly where accepted pairs close loops.
+
+    A pair whose RMS under the joint fit exceeds `tolerance_m` cannot be reconciled with the others:
+    the worst such pair is dropped, the origins are placed again without it, and so on. Components
+    whose edges form a tree keep the tree's frames. Returns the frames and the dropped pairs, in order.
+    """
+    kept = sorted(edges, key=lambda e: (e.a, e.b))
+    dropped: list[tuple[str, str]] = []
+    while True:
+        frames = place_origins(names, kept)
+        members: dict[str, list[str]] = {}
+        for name in sorted(frames):
+            members.setdefault(frames[name].root, []).append(name)
+        worst: tuple[float, str, str] | None = None
+        for root, group in sorted(members.items()):
+            inside = [matches[(e.a, e.b)] for e in kept if frames[e.a].root == root]
+            if len(inside) < len(group):
+                continue
+            refined, errors = _refined(frames, group, inside)
+            frames.update(refined)
+            for edge, error in zip(inside, errors):
+                if error > tolerance_m and (worst is None or error > worst[0]):
+                    worst = (error, edge.a, edge.b)
+        if worst is None:
+            return frames, dropped
+        dropped.append((worst[1], worst[2]))
+        kept = [e for e in kept if (e.a, e.b) != (worst[1], worst[2])]

@@ -1,0 +1,59 @@
+"""Joint refinement: loops of accepted pairs spread chain errors out, and an irreconcilable pair is dropped."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drone_agent.mapping.frame_graph import Edge, place_origins
+from drone_agent.mapping.refine import EdgeMatches, place_and_refine
+from drone_agent.mapping.transform import RigidTransform
+
+TRUTH = {"a": RigidTransform.identity(), "b": RigidTransform.from_yaw(0.7, np.array([120.0, -40.0, 0.0])),
+         "c": RigidTransform.from_yaw(-1.9, np.array([-60.0, 210.0, 0.0]))}  # origin_from_world
+
+
+def matches(rng: np.random.Generator, a: str, b: str, noise_m: float, shift: float = 0.0) -> EdgeMatches:
+    world = np.column_stack([rng.uniform(0, 200, (40, 2)), np.zeros(40)])
+    seen_b = world + np.array([shift, 0.0, 0.0]) + np.column_stack([rng.normal(0, noise_m, (40, 2)), np.zeros(40)])
+    return EdgeMatches(a, b, TRUTH[a].apply(world), TRUTH[b].apply(seen_b))
+
+
+def b_from_a(a: str, b: str, yaw_error_deg: float = 0.0, shift: float = 0.0) -> RigidTransform:
+    truth = TRUTH[b].compose(RigidTransform(np.eye(3), np.array([shift, 0.0, 0.0]))).compose(TRUTH[a].inverse())
+    return RigidTransform.from_yaw(math.radians(yaw_error_deg), np.zeros(3)).compose(truth)
+
+
+def errors(frames: dict, name: str) -> tuple[float, float]:  # type: ignore[type-arg]
+    true = TRUTH["a"].compose(TRUTH[name].inverse())
+    found = frames[name].root_from_origin
+    return math.degrees(abs(math.remainder(found.yaw - true.yaw, math.tau))), float(
+        np.linalg.norm(found.translation - true.translation))
+
+
+def test_a_loop_corrects_the_chain_the_tree_took() -> None:
+    rng = np.random.default_rng(1)
+    edges = [Edge("a", "b", 40, b_from_a("a", "b", 1.5)), Edge("b", "c", 40, b_from_a("b", "c", 1.5)),
+             Edge("a", "c", 39, b_from_a("a", "c"))]
+    found = {(e.a, e.b): matches(rng, e.a, e.b, 0.5) for e in edges}
+    tree = place_origins("abc", edges)
+    refined, dropped = place_and_refine("abc", edges, found, tolerance_m=8.0)
+    assert dropped == []
+    for name in "bc":
+        assert errors(refined, name)[0] < 0.2 and errors(refined, name)[1] < 1.0
+    assert errors(tree, "b")[0] > 1.0
+
+
+def test_a_tree_keeps_its_frames_and_an_irreconcilable_pair_is_dropped() -> None:
+    rng = np.random.default_rng(2)
+    chain = [Edge("a", "b", 40, b_from_a("a", "b")), Edge("b", "c", 40, b_from_a("b", "c"))]
+    found = {(e.a, e.b): matches(rng, e.a, e.b, 0.5) for e in chain}
+    frames, dropped = place_and_refine("abc", chain, found, tolerance_m=8.0)
+    tree = place_origins("abc", chain)
+    assert dropped == [] and all(np.array_equal(frames[n].root_from_origin.translation,
+                                                tree[n].root_from_origin.translation) for n in "abc")
+    wrong = Edge("a", "c", 60, b_from_a("a", "c", shift=60.0))
+    found[("a", "c")] = matches(rng, "a", "c", 0.5, shift=60.0)
+    frames, dropped = place_and_refine("abc", chain + [wrong], found, tolerance_m=8.0)
+    assert dropped == [("a", "c")]
+    assert errors(frames, "c")[1] < 1.0
