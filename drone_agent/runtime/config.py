@@ -158,7 +158,7 @@ class MavlinkSection(_Section):
 class PerceptionSection(_Section):
     """RDE landmark detection (paper III.A) and the duplicate filter."""
 
-    grid: Annotated[int, Field(ge=1, le=16)] = 5
+    grid: Annotated[int, Field(ge=1, le=16)] = 7
     sub_grid: Annotated[int, Field(ge=1, le=16)] = 3
     k_sigma: Annotated[float, Field(gt=0, le=10)] = 1.0
     warmup_frames: Annotated[int, Field(ge=2, le=100000)] = 10

@@ -38,12 +38,14 @@ class MapResult:
 def mapping_params(section: object) -> MappingParams:
     """MappingParams from the config's [mapping] section.
 
-    Candidates are every landmark's best match either way (not mutual-best): on the simulator that
-    aligned every origin with no wrong transform, where mutual-best accepted wrong ones.
+    Candidates are every landmark's best match either way (not mutual-best), and a pair whose yaw its
+    matches pin down to no better than 1 degree (a shared corner) is refused: on the simulator that
+    aligned every origin with no wrong transform (tools/eval_sim_merge.py).
     """
     return MappingParams(
         model=Model.YAW4 if getattr(section, "model") == "4dof" else Model.RIGID6,
         mutual=False,
+        max_yaw_sigma_deg=1.0,
         min_correlation=getattr(section, "match_threshold"),
         min_inliers=getattr(section, "min_inliers"),
         iterations=getattr(section, "ransac_iterations"),
