@@ -82,6 +82,14 @@ def spread_batch(model: Model, points: np.ndarray) -> np.ndarray:
 
 def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
                     b: np.ndarray) -> np.ndarray:
-    """Distances |R·a + T - b| for h hypotheses against n matches: shape (h, n)."""
-    offset = (a @ np.swapaxes(rotation, -1, -2)) + (translation[:, None, :] - b[None, :, :])
-    return np.asarray(np.sqrt(np.sum(offset * offset, axis=-1)))
+    """Distances |R·a + T - b| for h hypotheses against n matches: shape (h, n).
+
+    Axis by axis on (h, n) planes: a batched (n, 3) @ (3, 3) product per hypothesis costs far more.
+    """
+    total = np.zeros((rotation.shape[0], a.shape[0]))
+    for i in range(3):
+        axis = translation[:, i, None] - b[None, :, i]
+        for j in range(3):
+            axis = axis + rotation[:, i, j, None] * a[None, :, j]
+        total += axis * axis
+    return np.asarray(np.sqrt(total))

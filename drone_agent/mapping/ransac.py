@@ -96,6 +96,13 @@ def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) 
     return np.argsort(rng.random((iterations, n)), axis=1)[:, :size]
 
 
+def _pairwise_distances(points: np.ndarray) -> np.ndarray:
+    """Horizontal distances between all rows, float32 (they only feed comparisons), one axis at a time."""
+    north = points[:, 0].astype(np.float32)
+    east = points[:, 1].astype(np.float32)
+    return np.asarray(np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east)))
+
+
 def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.ndarray | None:
     """Minimal 4-DoF samples whose two matches keep their horizontal distance on both sides (within
     twice the inlier threshold), the best-connected first; None when no pair spreads enough.
@@ -103,12 +110,12 @@ def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.n
     Distances are invariant under yaw + translation, so a sample of two true matches always passes,
     while most pairs holding a wrong match fail: geometry does the work histograms cannot.
     """
-    dist_a = np.sqrt(np.sum((a[:, None, :2] - a[None, :, :2]) ** 2, axis=-1))
-    dist_b = np.sqrt(np.sum((b[:, None, :2] - b[None, :, :2]) ** 2, axis=-1))
-    spread = (dist_a >= 2.0 * params.min_spread_m) & (dist_b >= 2.0 * params.min_spread_m)
+    dist_a, dist_b = _pairwise_distances(a), _pairwise_distances(b)
+    spread = np.minimum(dist_a, dist_b) >= 2.0 * params.min_spread_m
     if not np.any(spread):
         return None
-    consistent = spread & (np.abs(dist_a - dist_b) <= 2.0 * params.inlier_threshold_m)
+    dist_a -= dist_b
+    consistent = spread & (np.abs(dist_a) <= 2.0 * params.inlier_threshold_m)
     degree = consistent.sum(axis=1)
     first, second = np.nonzero(np.triu(consistent, k=1))
     low, high = np.minimum(degree[first], degree[second]), np.maximum(degree[first], degree[second])
