@@ -252,9 +252,9 @@ class Operator:
         """Every reachable agent's global-map snapshot."""
         return {m.agent: m for m in self._get(KeyKind.MAP) if isinstance(m, models.GlobalMap)}
 
-    def get_raw(self, selector: str) -> list[tuple[str, bytes]]:
-        """The (key, payload) replies to `selector`, undecoded."""
-        replies = self.session.get(selector, timeout=3.0, target=zenoh.QueryTarget.ALL)
+    def get_raw(self, selector: str, payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        """The (key, payload) replies to `selector` (asked with `payload`), undecoded."""
+        replies = self.session.get(selector, payload=payload, timeout=3.0, target=zenoh.QueryTarget.ALL)
         return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
 
     def put(self, key: str, payload: bytes) -> None:

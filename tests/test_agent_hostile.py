@@ -88,11 +88,17 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
             puts = garbage_puts(honest_blob, rogue_key)
             for key_expr, payload in puts:
                 operator.put(key_expr, payload)
+            bad_request = codec.encode(models.SyncRequest(requester="evil", origin="d000",
+                                                          ranges=(models.SeqRange(first=0, last=9),)),
+                                       rogue_key, swarm="itest")
+            for name in ("d000", "d001"):  # catch-up queries: noise, then a request signed with the wrong key
+                assert operator.get_raw(f"swarm/itest/sync/{name}", os.urandom(200)) == []
+                assert operator.get_raw(f"swarm/itest/sync/{name}", bad_request) == []
             rogue_done = wait_for(
                 lambda: (s := operator.statuses(rogue_key).get("d002")) and converged({"d002": s}, [rogue]) and s,
                 SETTLE_S)
             assert rogue_done, "the rogue agent did not finish its replay"
-            floor = len(puts) + rogue_done.own_landmarks  # type: ignore[union-attr]
+            floor = len(puts) + 2 + rogue_done.own_landmarks  # type: ignore[union-attr]
 
             def all_counted() -> dict[str, models.Status] | None:
                 statuses = operator.statuses()
@@ -114,6 +120,9 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
         for process in [*honest, rogue]:
             assert process.terminate() == 0, process.log_text()[-2000:]
     for process in honest:
+        warnings = [line for line in process.log_text().splitlines() if "dropped input from peer=" in line]
+        by_peer = [line.split("peer=")[1].split()[0] for line in warnings]
+        assert len(by_peer) == len(set(by_peer)), warnings  # logged once per peer per minute, not per message
         blobs = held_blobs(process.state_dir)
         assert {origin for origin, _ in blobs} == {"d000", "d001"}
         assert expected_hash(blobs, key) == hash_before
