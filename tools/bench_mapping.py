@@ -29,7 +29,8 @@ import numpy as np  # noqa: E402
 from drone_agent.mapping.global_map import GlobalMapBuilder, OriginSet, align_pair, build_global_map  # noqa: E402
 from drone_agent.mapping.landmark import MapLandmark  # noqa: E402
 from drone_agent.mapping.matching import HeldDescriptors  # noqa: E402
-from drone_agent.mapping.params import MappingParams  # noqa: E402
+from drone_agent.runtime.config import MappingSection  # noqa: E402
+from drone_agent.runtime.map_service import mapping_params  # noqa: E402
 from drone_agent.mapping.synthetic import observe, random_histograms, random_pose, random_world  # noqa: E402
 from drone_agent.perception.descriptor import normalised  # noqa: E402
 
@@ -129,10 +130,10 @@ def bench_incremental(origins: int, repeats: int) -> None:
 
 
 def bench_swarm(origins: int, per_origin: int, repeats: int) -> None:
-    """The swarm case: every agent rebuilds origins x per_origin itself. Baseline in the same run: every
-    pair matched with its own correlation product and RANSAC'd, as the builder did before."""
+    """The swarm case with the agent's mapping settings: every agent rebuilds origins x per_origin itself.
+    Baseline in the same run: every pair matched with its own correlation product and RANSAC'd."""
     landmarks = survey_landmarks(origins, per_origin=per_origin)
-    params = MappingParams()
+    params = mapping_params(MappingSection())  # what the agent uses
     sets = {name: OriginSet.of(name, [lm for lm in landmarks if lm.origin == name])
             for name in sorted({lm.origin for lm in landmarks})}
     names = sorted(sets)

@@ -172,6 +172,7 @@ class GlobalMapBuilder:
         self._dirty: set[str] = set()
         self._pairs: dict[tuple[str, str], PairOutcome] = {}
         self._built: GlobalMap | None = None
+        self._placement: tuple[bytes, dict[str, OriginFrame], list[tuple[str, str]]] | None = None
         self.duplicates = 0
         self.conflicts = 0
         self.pairs_recomputed = 0
@@ -249,8 +250,7 @@ class GlobalMapBuilder:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}
         edges = [Edge(s.a, s.b, s.inliers, s.b_from_a) for s in pairs.values()
                  if s.accepted and s.b_from_a is not None]
-        matches = {(e.a, e.b): self._edge_matches(self._pairs[(e.a, e.b)].inliers) for e in edges}
-        frames, dropped = place_and_refine(names, edges, matches, self.params.inlier_threshold_m)
+        frames, dropped = self._placed(names, edges)
         for key in dropped:
             pairs[key] = replace(pairs[key], accepted=False, reason=INCONSISTENT)
         placed = {name: PlacedOrigin(frames[name].root, self._origin_sets[name].seqs,
@@ -262,6 +262,19 @@ class GlobalMapBuilder:
         digest = hashlib.blake2b(canonical, digest_size=8).hexdigest()
         return GlobalMap(frames, fused, pairs, digest, canonical)
 
+
+    def _placed(self, names: list[str], edges: list[Edge]) -> tuple[dict[str, OriginFrame], list[tuple[str, str]]]:
+        """place_and_refine, reused while the origins and the accepted pairs' inliers are unchanged."""
+        digest = hashlib.blake2b("\x00".join(names).encode(), digest_size=16)
+        for edge in edges:
+            outcome = self._pairs[(edge.a, edge.b)]
+            digest.update(f"{edge.a}\x00{edge.b}\x00".encode() + outcome.candidate_key
+                          + np.packbits(outcome.inlier_mask).tobytes())
+        key = digest.digest()
+        if self._placement is None or self._placement[0] != key:
+            matches = {(e.a, e.b): self._edge_matches(self._pairs[(e.a, e.b)].inliers) for e in edges}
+            self._placement = (key, *place_and_refine(names, edges, matches, self.params.inlier_threshold_m))
+        return dict(self._placement[1]), list(self._placement[2])
 
     def _edge_matches(self, inliers: MatchedPair) -> EdgeMatches:
         return EdgeMatches(inliers.a, inliers.b, self._origin_sets[inliers.a].positions[inliers.index_a],
