@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -11,6 +12,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: many agents 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: speak MAVLink 2
 
 import cv2  # noqa: E402
+import zenoh  # noqa: E402
 
 from drone_agent.runtime.agent import Agent  # noqa: E402
 from drone_agent.runtime.config import AgentConfig, ConfigError, config_from_cli, render_config  # noqa: E402
@@ -47,4 +49,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SwarmKeyError, StateError, ValueError, OSError) as error:
         print(f"drone-agent: cannot start: {error}", file=sys.stderr)
         return 2
+    except zenoh.ZError as error:  # e.g. a listen endpoint already in use
+        print(f"drone-agent: cannot start: Zenoh session: {zenoh_reason(error)}", file=sys.stderr)
+        return 2
     return 0
+
+
+def zenoh_reason(error: Exception) -> str:
+    """Zenoh's message on one line, without the Rust source locations it appends."""
+    text = " ".join(str(error).split())
+    return re.sub(r" at /\S+?\.rs:\d+\.?", "", text)[:300]

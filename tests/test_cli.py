@@ -160,3 +160,17 @@ def test_exit_after_replay_stops_by_itself_with_exit_0_and_everything_committed(
     assert len(stopped) == 1
     own = len(held_blobs(agent.state_dir))
     assert own > 0 and f"own={own} " in stopped[0]
+
+
+def test_a_busy_listen_endpoint_refuses_to_start_with_one_clear_line(tmp_path: Path) -> None:
+    config = minimal_config(tmp_path)
+    with socket.socket() as squatter:
+        squatter.bind(("127.0.0.1", 0))
+        squatter.listen()
+        port = squatter.getsockname()[1]
+        result = drone_agent("--config", str(config), "--listen", f"tcp/127.0.0.1:{port}")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert lines[0].startswith("drone-agent: cannot start: Zenoh")
+    assert f"127.0.0.1:{port}" in lines[0] and "Address already in use" in lines[0]
