@@ -5,7 +5,11 @@ import cv2
 import numpy as np
 import pytest
 
-from drone_agent.mapping.matching import HeldDescriptors, candidates_from_scores, match_candidates
+from drone_agent.mapping.matching import (
+    HeldDescriptors,
+    candidates_from_scores,
+    match_candidates,
+)
 from drone_agent.mapping.synthetic import random_histograms
 from drone_agent.perception.descriptor import normalised
 

@@ -8,8 +8,13 @@ import pytest
 
 from drone_agent.mapping.alignment import Model
 from drone_agent.mapping.params import MappingParams
-from drone_agent.mapping.ransac import (DEGENERATE, NOT_SIGNIFICANT, TOO_FEW_CANDIDATES, false_alarms,
-                                         robust_align)
+from drone_agent.mapping.ransac import (
+    DEGENERATE,
+    NOT_SIGNIFICANT,
+    TOO_FEW_CANDIDATES,
+    false_alarms,
+    robust_align,
+)
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
 

@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams  # noqa: E402
+from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, RigidTransform  # noqa: E402
 from drone_agent.navigation.geolocation import CameraIntrinsics, ground_point  # noqa: E402
 from drone_agent.navigation.pose import PoseOutOfRange  # noqa: E402
 from drone_agent.perception.frames import Grid  # noqa: E402
@@ -195,10 +195,9 @@ class Score:
     per_origin: dict[str, tuple[float, float]]
 
 
-def frame_2d(transform: object) -> Frame2D:
+def frame_2d(transform: RigidTransform) -> Frame2D:
     """A mapping RigidTransform as the truth module's planar transform."""
-    translation = getattr(transform, "translation")
-    return Frame2D(float(getattr(transform, "yaw")), float(translation[0]), float(translation[1]))
+    return Frame2D(transform.yaw, float(transform.translation[0]), float(transform.translation[1]))
 
 
 def score_map(built: GlobalMap, truth: RunTruth, observed: list[DroneObservations],
@@ -214,6 +213,7 @@ def score_map(built: GlobalMap, truth: RunTruth, observed: list[DroneObservation
     accepted = [s for s in built.pairs.values() if s.accepted and s.b_from_a is not None]
     wrong = 0
     for stats in accepted:
+        assert stats.b_from_a is not None
         estimate, true = frame_2d(stats.b_from_a), truth.true_transform(stats.a, stats.b)
         yaw = abs(math.degrees(math.remainder(estimate.yaw_rad - true.yaw_rad, math.tau)))
         wrong += int(yaw > WRONG_YAW_DEG or math.hypot(estimate.tx - true.tx, estimate.ty - true.ty)

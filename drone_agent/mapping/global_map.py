@@ -15,7 +15,12 @@ import numpy as np
 
 from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.frame_graph import Edge, OriginFrame
-from drone_agent.mapping.fusion import FusedLandmark, MatchedPair, PlacedOrigin, fuse_landmarks
+from drone_agent.mapping.fusion import (
+    FusedLandmark,
+    MatchedPair,
+    PlacedOrigin,
+    fuse_landmarks,
+)
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.matching import candidates_from_scores
 from drone_agent.mapping.params import MappingParams

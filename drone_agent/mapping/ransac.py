@@ -7,7 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.mapping.alignment import Model, fit_batch, residuals_batch, spread_batch
+from drone_agent.mapping.alignment import (
+    Model,
+    fit_batch,
+    residuals_batch,
+    spread_batch,
+)
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.transform import RigidTransform
 
