@@ -17,8 +17,9 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
@@ -32,6 +33,7 @@ FLEET_SEED = 3
 FLIGHT_S = 40.0
 FLIGHT_FPS = 4.0
 FLEET_SIZE = 4
+SETTLE_S = 150.0  # a bound, not an expectation: ~5-15 s here, minutes when others load the 2 cores
 # Fast anti-entropy and map rebuilds, so a test's swarm settles in seconds.
 FAST_SETTINGS: dict[str, dict[str, Any]] = {
     "gossip": {"digest_min_interval_s": 0.3, "digest_max_interval_s": 2.0, "fetch_timeout_s": 2.0},
@@ -224,7 +226,7 @@ class Operator:
         assert wait_for(lambda: listening(port), 30.0, 0.1), f"nobody listens on 127.0.0.1:{port}"
         self.session = zenoh.open(client_config(port))
 
-    def __enter__(self) -> Operator:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -325,3 +327,29 @@ def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
         landmarks.append(landmark)
     builder.add(landmarks)
     return builder.build().digest
+
+
+def holds(state_dir: Path, count: int) -> bool:
+    """True when the agent's SQLite state holds exactly `count` landmarks."""
+    return len(held_blobs(state_dir)) == count
+
+
+def settle(operator: Operator, agents: list[AgentProcess], timeout_s: float = SETTLE_S) -> dict[str, models.Status]:
+    """Wait (bounded) until `agents` converge on the full set: every landmark held and in SQLite, and
+    every status showing the hash of that whole set (a map built before the last arrivals does not
+    count). Their statuses; asserts on failure with what each agent reports."""
+    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents) and s, timeout_s)
+    assert statuses, f"no convergence within {timeout_s}s: {describe(operator.statuses())}"
+    total = sum(s.own_landmarks for s in statuses.values())  # type: ignore[union-attr]
+    for agent in agents:  # peers' landmarks reach SQLite in batches, every 0.25 s
+        assert wait_for(partial(holds, agent.state_dir, total), 10.0, 0.1), agent.name
+    full = expected_hash(held_blobs(agents[0].state_dir), operator.key)
+
+    def on_full_map() -> dict[str, models.Status] | None:
+        now = operator.statuses()
+        fresh = converged(now, agents) and all(now[a.name].map_hash == full for a in agents)
+        return now if fresh else None
+
+    settled = wait_for(on_full_map, timeout_s)
+    assert settled, f"maps never reached the full set's hash {full}: {describe(operator.statuses())}"
+    return settled  # type: ignore[return-value]

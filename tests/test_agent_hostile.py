@@ -9,11 +9,12 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Self
 
 import cv2
 import pytest
-
 from agent_harness import (
+    SETTLE_S,
     AgentProcess,
     Operator,
     converged,
@@ -23,15 +24,16 @@ from agent_harness import (
     held_blobs,
     record_fleet,
     running,
+    settle,
     wait_for,
     write_key,
 )
+
 from drone_agent.runtime.mavlink_source import mavutil
 from protocol import codec, models
 from protocol.keys import digest_key, landmark_key
 
 MAV = mavutil.mavlink
-SETTLE_S = 150.0  # a bound, not an expectation: ~5 s here unless others load the 2 cores
 
 
 @pytest.fixture(scope="session")
@@ -79,8 +81,7 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
         for process in honest:
             process.start()
         with Operator(seed, key) as operator:
-            before = wait_for(lambda: (s := operator.statuses()) and converged(s, honest) and s, SETTLE_S)
-            assert before, describe(operator.statuses())
+            before = settle(operator, honest)  # on the map of the full honest set
             hash_before = before["d000"].map_hash
             honest_blob = held_blobs(honest[0].state_dir)[("d000", 0)]
 
@@ -210,7 +211,7 @@ class FakeAutopilot:
                 self.link.write(self._pack(attitude, corrupt=True))
             rounds += 1
 
-    def __enter__(self) -> FakeAutopilot:
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 

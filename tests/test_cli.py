@@ -12,9 +12,6 @@ import tomllib
 from pathlib import Path
 
 import pytest
-
-from drone_agent.runtime.config import GossipSection
-
 from agent_harness import (
     PROJECT_ROOT,
     AgentProcess,
@@ -28,6 +25,8 @@ from agent_harness import (
     write_key,
 )
 
+from drone_agent.runtime.config import GossipSection
+
 
 @pytest.fixture(scope="session")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
@@ -38,7 +37,7 @@ def drone_agent(*args: str, env: dict[str, str] | None = None) -> subprocess.Com
     """Run the CLI to completion (bounded) with a clean DRONE_AGENT__ environment plus `env`."""
     base = {k: v for k, v in os.environ.items() if not k.startswith(("DRONE_AGENT__", "NOTIFY_SOCKET"))}
     return subprocess.run([sys.executable, "-m", "drone_agent", *args], cwd=PROJECT_ROOT, env={**base, **(env or {})},
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, check=False, text=True, timeout=60)
 
 
 def minimal_config(tmp_path: Path, **camera: object) -> Path:
