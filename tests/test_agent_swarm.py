@@ -106,6 +106,7 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
             ratios = received_ratio(statuses, held)
             print(f"\nbytes received / minimum (every peer descriptor once), 3 agents, {total} landmarks: "
                   + ", ".join(f"{name}={ratio:.3f}x" for name, ratio in sorted(ratios.items())))
+            assert max(ratios.values()) <= 1.3  # the bound on bytes over the minimum
             check_operator_queries(operator, key)
             puts_before = {name: s.traffic[KeyKind.LANDMARK].msgs_out for name, s in statuses.items()}
 
@@ -113,6 +114,9 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
             everyone = settle(operator, agents)
             assert everyone["d003"].peer_landmarks == total, describe(everyone)
             assert everyone["d003"].traffic[KeyKind.SYNC].bytes_in > 0
+            joiner_held = held_blobs(late.state_dir)
+            print(f"late joiner d003 caught up on {total} landmarks: "
+                  f"{received_ratio({'d003': everyone['d003']}, joiner_held)['d003']:.3f}x the minimum")
             for name, before in puts_before.items():  # nobody re-published its landmarks for the joiner
                 assert everyone[name].traffic[KeyKind.LANDMARK].msgs_out == before, describe(everyone)
             assert set(everyone["d000"].peers_seen) == {"d001", "d002", "d003"}
