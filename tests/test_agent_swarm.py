@@ -23,6 +23,8 @@ from agent_harness import (
     write_key,
 )
 
+from drone_agent.perception.descriptor import correlation_matrix
+from drone_agent.runtime.config import PerceptionSection
 from protocol import codec, models
 from protocol.keys import KeyKind
 
@@ -58,6 +60,16 @@ def check_state(agents: list[AgentProcess], key: bytes) -> dict[tuple[str, int],
         seqs = sorted(seq for origin, seq in first if origin == agent.name)
         assert seqs == list(range(len(seqs)))
     return first
+
+
+def histograms(blobs: list[bytes], key: bytes) -> np.ndarray:
+    """The descriptors' colour histograms as rows."""
+    rows = []
+    for blob in blobs:
+        descriptor = codec.decode(blob, key, swarm="itest")
+        assert isinstance(descriptor, models.LandmarkDescriptor)
+        rows.append(np.frombuffer(descriptor.histogram, np.uint8))
+    return np.array(rows)
 
 
 def received_ratio(statuses: dict[str, models.Status], held: dict[tuple[str, int], bytes]) -> dict[str, float]:
@@ -159,5 +171,9 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
         assert after[seq_key] == blob
     assert len(after) == sum(s.own_landmarks for s in statuses.values())
     assert statuses["d000"].map_hash == expected_hash(after, key)
+    new_own = [blob for (origin, seq), blob in after.items() if origin == "d001" and (origin, seq) not in own_before]
+    assert new_own, "the restarted agent published nothing new"
+    closest = correlation_matrix(histograms(new_own, key), histograms(list(own_before.values()), key)).max()
+    assert closest <= PerceptionSection().duplicate_threshold  # places mapped before the crash stay mapped once
     restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Protocol
 
 import cv2
+import numpy as np
 
 from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
 from drone_agent.navigation.autopilot import AutopilotEstimator
@@ -196,6 +197,8 @@ class Agent:
             self.map.add(descriptor)
             if held.origin == self.id:
                 self.own_landmarks += 1
+                if descriptor.scheme == self.pipeline.scheme:  # histograms of another scheme don't compare
+                    self.pipeline.remember(np.frombuffer(descriptor.histogram, dtype=np.uint8))
             else:
                 self.peer_landmarks += 1
 

@@ -79,6 +79,10 @@ class LandmarkPipeline:
             return []
         return self._observe(candidates, pose_at)
 
+    def remember(self, histogram: np.ndarray) -> None:
+        """An own landmark kept before a restart: seeing its place again is a duplicate, as without it."""
+        self.duplicates.admit(histogram)
+
     def finish(self, pose_at: PoseLookup) -> list[Observation]:
         """End of stream: drops still open become landmarks too."""
         return self._observe(self.detector.finish(), pose_at)
