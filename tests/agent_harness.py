@@ -34,6 +34,7 @@ FLIGHT_S = 40.0
 FLIGHT_FPS = 4.0
 FLEET_SIZE = 4
 SETTLE_S = 150.0  # a bound, not an expectation: ~5-15 s here, minutes when others load the 2 cores
+BOUND_S = 120.0  # the bound on any other wait (an agent coming up, a source recovering): seconds here
 # Fast anti-entropy and map rebuilds, so a test's swarm settles in seconds.
 FAST_SETTINGS: dict[str, dict[str, Any]] = {
     "gossip": {"digest_min_interval_s": 0.3, "digest_max_interval_s": 2.0, "fetch_timeout_s": 2.0},
@@ -166,7 +167,7 @@ class AgentProcess:
         self.process.send_signal(signal.SIGKILL)
         self.process.wait(timeout=10)
 
-    def terminate(self, timeout_s: float = 15.0) -> int:
+    def terminate(self, timeout_s: float = BOUND_S) -> int:
         """SIGTERM, then SIGKILL if it has not exited within `timeout_s`; the exit code."""
         if self.process is None:
             return 0
@@ -223,7 +224,7 @@ class Operator:
     def __init__(self, port: int, key: bytes, swarm: str = SWARM) -> None:
         self.key = key
         self.swarm = swarm
-        assert wait_for(lambda: listening(port), 30.0, 0.1), f"nobody listens on 127.0.0.1:{port}"
+        assert wait_for(lambda: listening(port), BOUND_S, 0.1), f"nobody listens on 127.0.0.1:{port}"
         self.session = zenoh.open(client_config(port))
 
     def __enter__(self) -> Self:
@@ -273,12 +274,13 @@ def wait_for(predicate: Callable[[], object], timeout_s: float, every_s: float =
         time.sleep(every_s)
 
 
-def converged(statuses: dict[str, models.Status], agents: list[AgentProcess]) -> bool:
-    """All `agents` report, finished their replays, hold every landmark published and one map hash."""
+def converged(statuses: dict[str, models.Status], agents: list[AgentProcess], absent: int = 0) -> bool:
+    """All `agents` report, finished their replays, hold every landmark published (theirs, plus
+    `absent` ones of origins that are down) and one map hash."""
     if not all(agent.name in statuses and agent.replayed for agent in agents):
         return False
     chosen = [statuses[agent.name] for agent in agents]
-    total = sum(s.own_landmarks for s in chosen)
+    total = sum(s.own_landmarks for s in chosen) + absent
     return (
         total > 0
         and all(s.own_landmarks + s.peer_landmarks == total for s in chosen)
@@ -334,20 +336,21 @@ def holds(state_dir: Path, count: int) -> bool:
     return len(held_blobs(state_dir)) == count
 
 
-def settle(operator: Operator, agents: list[AgentProcess], timeout_s: float = SETTLE_S) -> dict[str, models.Status]:
+def settle(operator: Operator, agents: list[AgentProcess], absent: int = 0,
+           timeout_s: float = SETTLE_S) -> dict[str, models.Status]:
     """Wait (bounded) until `agents` converge on the full set: every landmark held and in SQLite, and
     every status showing the hash of that whole set (a map built before the last arrivals does not
     count). Their statuses; asserts on failure with what each agent reports."""
-    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents) and s, timeout_s)
+    statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents, absent) and s, timeout_s)
     assert statuses, f"no convergence within {timeout_s}s: {describe(operator.statuses())}"
-    total = sum(s.own_landmarks for s in statuses.values())  # type: ignore[union-attr]
+    total = sum(statuses[a.name].own_landmarks for a in agents) + absent  # type: ignore[index]
     for agent in agents:  # peers' landmarks reach SQLite in batches, every 0.25 s
-        assert wait_for(partial(holds, agent.state_dir, total), 10.0, 0.1), agent.name
+        assert wait_for(partial(holds, agent.state_dir, total), BOUND_S, 0.1), agent.name
     full = expected_hash(held_blobs(agents[0].state_dir), operator.key)
 
     def on_full_map() -> dict[str, models.Status] | None:
         now = operator.statuses()
-        fresh = converged(now, agents) and all(now[a.name].map_hash == full for a in agents)
+        fresh = converged(now, agents, absent) and all(now[a.name].map_hash == full for a in agents)
         return now if fresh else None
 
     settled = wait_for(on_full_map, timeout_s)

@@ -14,6 +14,7 @@ from typing import Self
 import cv2
 import pytest
 from agent_harness import (
+    BOUND_S,
     SETTLE_S,
     AgentProcess,
     Operator,
@@ -106,7 +107,7 @@ def test_wrong_key_peer_and_garbage_are_counted_and_leave_honest_maps_untouched(
                 ok = all(sum(statuses[n].rejected.values()) >= floor for n in ("d000", "d001") if n in statuses)
                 return statuses if ok and len(statuses) >= 2 else None
 
-            after = wait_for(all_counted, 30.0)
+            after = wait_for(all_counted, BOUND_S)
             assert after, f"rejections not counted (need >= {floor}): {describe(operator.statuses())}"
             maps = operator.maps()
             print(f"\nafter {len(puts)} garbage puts and rogue d002: {describe(after)}")  # type: ignore[arg-type]
@@ -250,15 +251,15 @@ def test_live_mavlink_with_bad_crcs_and_a_vanishing_camera_degrade_the_status_an
                     status = operator.statuses().get("d000")
                     return status.own_landmarks if status is not None else 0
 
-                assert wait_for(lambda: healthy(operator), 30.0), sources(operator)
+                assert wait_for(lambda: healthy(operator), BOUND_S), sources(operator)
                 status = operator.statuses()["d000"]
                 assert status.position is not None and status.position[2] == pytest.approx(-60.0)
-                assert wait_for(lambda: own_landmarks() > 0, 30.0)  # live frames paired with live poses
+                assert wait_for(lambda: own_landmarks() > 0, BOUND_S)  # live frames paired with live poses
 
                 camera.unplug()  # the camera vanishes, and the autopilot's link carries only bad CRCs
                 autopilot.garbage_only = True
                 degraded = wait_for(lambda: (h := sources(operator)) and not h["camera"].ok
-                                    and not h["mavlink"].ok and h, 30.0)
+                                    and not h["mavlink"].ok and h, BOUND_S)
                 assert degraded, sources(operator)
                 assert degraded["camera"].detail.startswith("degraded")  # type: ignore[index]
                 assert degraded["mavlink"].detail.startswith("degraded")  # type: ignore[index]
@@ -267,10 +268,10 @@ def test_live_mavlink_with_bad_crcs_and_a_vanishing_camera_degrade_the_status_an
 
                 camera.plug()  # both come back: the agent resumes by itself
                 autopilot.garbage_only = False
-                recovered = wait_for(lambda: healthy(operator), 40.0)
+                recovered = wait_for(lambda: healthy(operator), BOUND_S)
                 assert recovered, sources(operator)
                 assert recovered["camera"].detail == "ok"  # type: ignore[index]  # no stale error once healthy
-                assert wait_for(lambda: own_landmarks() > own_while_degraded, 40.0)  # and maps again
+                assert wait_for(lambda: own_landmarks() > own_while_degraded, BOUND_S)  # and maps again
                 assert autopilot.corrupted > 0
                 print(f"\nrecovered: {describe(operator.statuses())}")
             assert agent.terminate() == 0, agent.log_text()[-2000:]

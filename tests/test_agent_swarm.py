@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from agent_harness import (
+    BOUND_S,
     AgentProcess,
     Operator,
     describe,
@@ -153,7 +154,7 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
         for agent in agents:
             agent.start()
         with Operator(stable.port, key) as operator:
-            published = wait_for(lambda: (s := operator.statuses().get("d001")) and s.own_landmarks >= 3 and s, 60)
+            published = wait_for(lambda: (s := operator.statuses().get("d001")) and s.own_landmarks >= 3 and s, BOUND_S)
             assert published, describe(operator.statuses())
             victim.kill9()
             before = held_blobs(victim.state_dir)
@@ -177,3 +178,30 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
     assert closest <= PerceptionSection().duplicate_threshold  # places mapped before the crash stay mapped once
     restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered
+
+
+def test_the_swarm_outlives_its_seed_a_joiner_gets_the_dead_seeds_landmarks_and_the_seed_rejoins(
+    fleet: dict[str, Path], tmp_path: Path
+) -> None:
+    key_file = tmp_path / "swarm.key"
+    key = write_key(key_file)
+    agents = make_agents(["d000", "d001", "d002", "d003"], fleet, tmp_path, key_file)
+    seed, survivors, joiner = agents[0], agents[1:3], agents[3]
+    joiner.seeds = [survivors[0].port]  # the seed is gone: join through a survivor
+    with running(agents):
+        for agent in [seed, *survivors]:
+            agent.start()
+        with Operator(survivors[0].port, key) as operator:
+            first = settle(operator, [seed, *survivors])
+            seed_own = first["d000"].own_landmarks
+            seed.kill9()
+            joiner.start()
+            settle(operator, [*survivors, joiner], absent=seed_own)  # the dead seed's landmarks too
+            seed.start()  # back on its state and its port; the others reconnect to it
+            everyone = settle(operator, agents)
+            assert set(everyone["d000"].peers_seen) == {"d001", "d002", "d003"}
+            assert everyone["d000"].peer_landmarks == sum(everyone[a.name].own_landmarks for a in agents[1:])
+        for agent in agents:
+            assert agent.terminate() == 0, agent.log_text()[-2000:]
+    final = check_state(agents, key)
+    assert len(final) == sum(s.own_landmarks for s in everyone.values())

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from agent_harness import (
+    BOUND_S,
     PROJECT_ROOT,
     AgentProcess,
     Operator,
@@ -37,7 +38,7 @@ def drone_agent(*args: str, env: dict[str, str] | None = None) -> subprocess.Com
     """Run the CLI to completion (bounded) with a clean DRONE_AGENT__ environment plus `env`."""
     base = {k: v for k, v in os.environ.items() if not k.startswith(("DRONE_AGENT__", "NOTIFY_SOCKET"))}
     return subprocess.run([sys.executable, "-m", "drone_agent", *args], cwd=PROJECT_ROOT, env={**base, **(env or {})},
-                          capture_output=True, check=False, text=True, timeout=60)
+                          capture_output=True, check=False, text=True, timeout=2 * BOUND_S)
 
 
 def minimal_config(tmp_path: Path, **camera: object) -> Path:
@@ -112,7 +113,7 @@ def test_sd_notify_ready_watchdog_and_stopping_over_a_real_socket(fleet: dict[st
     notify_path = tmp_path / "notify.sock"
     manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     manager.bind(str(notify_path))
-    manager.settimeout(20.0)
+    manager.settimeout(BOUND_S)
     agent = AgentProcess("d000", tmp_path / "d000", tmp_path / "swarm.key", free_port(), [],
                          camera=str(fleet["d000"] / "frames"), mavlink=str(fleet["d000"] / "flight.tlog"),
                          env={"NOTIFY_SOCKET": str(notify_path), "WATCHDOG_USEC": "400000"})
@@ -131,7 +132,7 @@ def test_sd_notify_ready_watchdog_and_stopping_over_a_real_socket(fleet: dict[st
             pings = [next_datagram() for _ in range(3)]  # every 0.2 s: half of WATCHDOG_USEC
             assert all(ping == "WATCHDOG=1" for ping in pings), pings
             with Operator(agent.port, key) as operator:
-                done = wait_for(lambda: agent.replayed and operator.statuses().get("d000"), 60.0)
+                done = wait_for(lambda: agent.replayed and operator.statuses().get("d000"), BOUND_S)
                 assert done, "replay did not finish"
             second = drone_agent("--config", str(agent.home / "agent.toml"))  # same state dir, same time
             assert second.returncode == 2 and "already in use" in second.stderr, second.stderr
@@ -154,7 +155,7 @@ def test_exit_after_replay_stops_by_itself_with_exit_0_and_everything_committed(
     with running([agent]):
         agent.start("--exit-after-replay")
         assert agent.process is not None
-        assert agent.process.wait(timeout=120) == 0, agent.log_text()[-2000:]
+        assert agent.process.wait(timeout=2 * BOUND_S) == 0, agent.log_text()[-2000:]
     stopped = [line for line in agent.log_text().splitlines() if "agent stopped id=d001" in line]
     assert len(stopped) == 1
     own = len(held_blobs(agent.state_dir))
