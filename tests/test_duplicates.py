@@ -89,3 +89,28 @@ def test_bad_histogram_is_refused_and_changes_nothing(bad: np.ndarray) -> None:
 def test_bad_parameters_are_refused(kwargs: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         DuplicateFilter(**kwargs)  # type: ignore[arg-type]
+
+
+def test_with_a_radius_only_the_same_look_at_the_same_place_is_a_duplicate() -> None:
+    rng = np.random.default_rng(3)
+    look = rng.integers(0, 256, 512).astype(np.uint8)
+    other_look = rng.integers(0, 256, 512).astype(np.uint8)
+    places = DuplicateFilter(threshold=0.7, radius_m=15.0, capacity=1)
+    assert places.admit(look, np.array([0.0, 0.0, 0.0])).kept
+    assert not places.admit(look, np.array([10.0, 5.0, 0.0])).kept  # same look, 11 m away
+    assert places.admit(look, np.array([40.0, 0.0, 0.0])).kept  # same look elsewhere: a repeat worth matching
+    assert places.admit(other_look, np.array([1.0, 1.0, 0.0])).kept  # another look at the same place
+    assert not places.admit(look, np.array([38.0, 3.0, 0.0])).kept  # near the kept repeat, after the bank grew
+    assert (places.kept, places.dropped) == (3, 2)
+    with pytest.raises(ValueError, match="position"):
+        places.admit(look)
+    with pytest.raises(ValueError, match="finite"):
+        places.admit(look, np.array([np.nan, 0.0]))
+    assert (places.kept, places.dropped) == (3, 2)
+
+
+def test_without_a_radius_the_place_is_ignored_as_in_the_paper() -> None:
+    look = np.arange(512) % 251
+    looks_only = DuplicateFilter(threshold=0.7)
+    assert looks_only.admit(look, np.array([0.0, 0.0])).kept
+    assert not looks_only.admit(look, np.array([500.0, 0.0])).kept

@@ -114,7 +114,8 @@ def observe_drone(plan: DronePlan, folder: Path, section: PerceptionSection, cam
     poses.feed(iter_messages(str(folder / "flight.tlog")))
     pipeline = LandmarkPipeline(
         grid=Grid(section.grid, section.grid, section.sub_grid, section.sub_grid), k_sigma=section.k_sigma,
-        warmup=section.warmup_frames, duplicate_threshold=section.duplicate_threshold, camera=intrinsics,
+        warmup=section.warmup_frames, duplicate_threshold=section.duplicate_threshold,
+        duplicate_radius_m=section.duplicate_radius_m, camera=intrinsics,
         hfov_deg=90.0, scheme=MAP_SCHEME)
     observations = []
     paths = sorted((folder / "frames").glob("*.jpg"), key=lambda p: float(p.stem))

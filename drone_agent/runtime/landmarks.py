@@ -57,13 +57,14 @@ class LandmarkPipeline:
         k_sigma: float,
         warmup: int,
         duplicate_threshold: float,
+        duplicate_radius_m: float | None,
         camera: CameraIntrinsics | None,
         hfov_deg: float,
         ground_points: bool = True,
         scheme: str = DEFAULT_SCHEME,
     ) -> None:
         self.detector = LandmarkDetector(grid, k=k_sigma, warmup=warmup)
-        self.duplicates = DuplicateFilter(threshold=duplicate_threshold)
+        self.duplicates = DuplicateFilter(threshold=duplicate_threshold, radius_m=duplicate_radius_m)
         self.camera = camera
         self.hfov_deg = hfov_deg
         self.ground_points = ground_points
@@ -79,9 +80,9 @@ class LandmarkPipeline:
             return []
         return self._observe(candidates, pose_at)
 
-    def remember(self, histogram: np.ndarray) -> None:
+    def remember(self, histogram: np.ndarray, position: tuple[float, float, float]) -> None:
         """An own landmark kept before a restart: seeing its place again is a duplicate, as without it."""
-        self.duplicates.admit(histogram)
+        self.duplicates.admit(histogram, np.array(position))
 
     def finish(self, pose_at: PoseLookup) -> list[Observation]:
         """End of stream: drops still open become landmarks too."""
@@ -100,7 +101,7 @@ class LandmarkPipeline:
                 self.skipped["no_ground_point"] += 1
                 continue
             histogram = landmark_histogram(candidate.frame, candidate.rect, self.scheme)
-            if not self.duplicates.admit(histogram).kept:
+            if not self.duplicates.admit(histogram, position).kept:
                 self.skipped["duplicate"] += 1
                 continue
             height = max(0.0, -pose.down)
