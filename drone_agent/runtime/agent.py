@@ -96,6 +96,7 @@ class Agent:
             k_sigma=perception.k_sigma,
             warmup=perception.warmup_frames,
             duplicate_threshold=perception.duplicate_threshold,
+            duplicate_radius_m=perception.duplicate_radius_m,
             camera=None if intrinsics is None else CameraIntrinsics(intrinsics.fx, intrinsics.fy,
                                                                     intrinsics.cx, intrinsics.cy),
             hfov_deg=config.camera.hfov_deg,
@@ -104,6 +105,7 @@ class Agent:
         replay = not self.camera.live
         self.poses = PoseFeed(make_estimator(config.mavlink.estimator), capacity=1 << 17 if replay else 4096)
         self.map = MapService(self.id, mapping_params(config.mapping), config.mapping.rebuild_interval_s,
+                              config.mapping.build_share,
                               self._map_built)
         self.own_landmarks = 0
         self.peer_landmarks = 0
@@ -198,7 +200,7 @@ class Agent:
             if held.origin == self.id:
                 self.own_landmarks += 1
                 if descriptor.scheme == self.pipeline.scheme:  # histograms of another scheme don't compare
-                    self.pipeline.remember(np.frombuffer(descriptor.histogram, dtype=np.uint8))
+                    self.pipeline.remember(np.frombuffer(descriptor.histogram, dtype=np.uint8), descriptor.position)
             else:
                 self.peer_landmarks += 1
 

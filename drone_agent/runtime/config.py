@@ -163,6 +163,7 @@ class PerceptionSection(_Section):
     k_sigma: Annotated[float, Field(gt=0, le=10)] = 1.0
     warmup_frames: Annotated[int, Field(ge=2, le=100000)] = 10
     duplicate_threshold: Unit = 0.99
+    duplicate_radius_m: Annotated[float, Field(gt=0, le=10000)] | None = None  # None: look-only (paper)
 
 
 class MappingSection(_Section):
@@ -174,6 +175,7 @@ class MappingSection(_Section):
     ransac_iterations: Annotated[int, Field(ge=1, le=1000000)] = 500
     fusion_radius_m: Annotated[float, Field(gt=0, le=10000)] = 2.0
     rebuild_interval_s: Seconds = 2.0
+    build_share: Annotated[float, Field(gt=0, le=1)] = 0.25  # most of the time map rebuilds may take
 
     @model_validator(mode="after")
     def _enough_inliers_for_model(self) -> MappingSection:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -23,6 +25,7 @@ from protocol import models
 log = logging.getLogger(__name__)
 
 MAP_SCHEME = "hsv888"
+MAP_THREAD_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -99,10 +102,11 @@ def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
 class MapService:
     """Owns the GlobalMapBuilder; feeds it in batches and rebuilds in a worker thread."""
 
-    def __init__(self, agent: str, params: MappingParams, min_interval_s: float,
+    def __init__(self, agent: str, params: MappingParams, min_interval_s: float, build_share: float,
                  on_result: Callable[[MapResult], None]) -> None:
         self.agent = agent
         self.min_interval_s = min_interval_s
+        self.build_share = build_share
         self.skipped: Counter[str] = Counter()
         self.latest: MapResult | None = None
         self.builds = 0
@@ -113,7 +117,7 @@ class MapService:
         self._held = 0
         self._running = False
         self._on_result = on_result
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map")
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map", initializer=_lower_priority)
         self._wanted = asyncio.Event()
 
     @property
@@ -131,7 +135,11 @@ class MapService:
         self._wanted.set()
 
     async def run(self, stop: asyncio.Event) -> None:
-        """Rebuild whenever something new arrived, at most once per `min_interval_s`, until `stop`."""
+        """Rebuild whenever something new arrived, until `stop`.
+
+        Between builds it waits `min_interval_s`, or longer so that building takes at most
+        `build_share` of the time: the map never starves the camera, MAVLink or gossip.
+        """
         loop = asyncio.get_running_loop()
         try:
             while not stop.is_set():
@@ -148,7 +156,8 @@ class MapService:
                 self.latest = result
                 self.builds += 1
                 self._on_result(result)
-                await _sleep_unless(stop, self.min_interval_s)
+                idle = result.build_s * (1.0 / self.build_share - 1.0)
+                await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
             self._executor.shutdown(wait=True, cancel_futures=True)
 
@@ -170,6 +179,14 @@ async def _wait_either(event: asyncio.Event, stop: asyncio.Event) -> None:
     finally:
         for waiter in waiters:
             waiter.cancel()
+
+
+def _lower_priority() -> None:
+    """The map thread yields the CPU to the sources and the network (Linux: a thread's own nice value)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), MAP_THREAD_NICE)
+    except (OSError, AttributeError):  # not permitted or not Linux: build at normal priority
+        pass
 
 
 async def _sleep_unless(stop: asyncio.Event, seconds: float) -> None:
