@@ -63,14 +63,26 @@ def check_state(agents: list[AgentProcess], key: bytes) -> dict[tuple[str, int],
     return first
 
 
-def histograms(blobs: list[bytes], key: bytes) -> np.ndarray:
-    """The descriptors' colour histograms as rows."""
-    rows = []
+def descriptors(blobs: list[bytes], key: bytes) -> list[models.LandmarkDescriptor]:
+    """Encoded descriptors decoded and verified with the swarm key."""
+    out = []
     for blob in blobs:
         descriptor = codec.decode(blob, key, swarm="itest")
         assert isinstance(descriptor, models.LandmarkDescriptor)
-        rows.append(np.frombuffer(descriptor.histogram, np.uint8))
-    return np.array(rows)
+        out.append(descriptor)
+    return out
+
+
+def duplicates(new: list[models.LandmarkDescriptor], old: list[models.LandmarkDescriptor]) -> int:
+    """How many of `new` the agent's duplicate filter (default settings) would drop against `old`."""
+    settings = PerceptionSection()
+    rows = [np.array([np.frombuffer(d.histogram, np.uint8) for d in group]) for group in (new, old)]
+    similar = correlation_matrix(*rows) > settings.duplicate_threshold
+    if settings.duplicate_radius_m is not None:  # then only the same look at the same place counts
+        places = [np.array([d.position[:2] for d in group]) for group in (new, old)]
+        near = np.hypot(*(places[0][:, None, :] - places[1][None, :, :]).transpose(2, 0, 1))
+        similar &= near <= settings.duplicate_radius_m
+    return int(similar.any(axis=1).sum())
 
 
 def received_ratio(statuses: dict[str, models.Status], held: dict[tuple[str, int], bytes]) -> dict[str, float]:
@@ -174,8 +186,8 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
     assert statuses["d000"].map_hash == expected_hash(after, key)
     new_own = [blob for (origin, seq), blob in after.items() if origin == "d001" and (origin, seq) not in own_before]
     assert new_own, "the restarted agent published nothing new"
-    closest = correlation_matrix(histograms(new_own, key), histograms(list(own_before.values()), key)).max()
-    assert closest <= PerceptionSection().duplicate_threshold  # places mapped before the crash stay mapped once
+    # places mapped before the crash are not published again under new seqs
+    assert duplicates(descriptors(new_own, key), descriptors(list(own_before.values()), key)) == 0
     restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered
 
