@@ -50,8 +50,27 @@ def test_a_real_sitl_log_gives_poses_in_its_own_recorded_time(mavlink_dir: Path)
     feed = PoseFeed(AutopilotEstimator())
     messages = list(iter_messages(str(log)))
     feed.feed(messages)
-    span = feed.history.span()
+    span = feed.span()
     assert span is not None and len(feed.history) > 100
     recorded = [m._timestamp for m in messages]
     assert min(recorded) - 1.0 <= span[0] and span[1] <= max(recorded) + 1.0
     print(f"poses {len(feed.history)}, span {span[1] - span[0]:.1f} s, clock resets {feed.clock.resets}")
+
+
+def test_a_backlog_read_late_is_placed_by_the_best_offset_known_at_lookup() -> None:
+    """At start-up the first messages may sit in the socket for seconds: stamping them on arrival would
+    shift those poses by the backlog; kept on the autopilot clock they land where they belong."""
+    feed = PoseFeed(AutopilotEstimator())
+    backlog = []
+    for i in range(10):  # sent 0.1 s apart, all read at once 5 s late
+        boot_ms = 1000 + 100 * i
+        backlog.append(stamped(mavlink.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0, 0, 0), 5006.0))
+        backlog.append(stamped(mavlink.MAVLink_local_position_ned_message(boot_ms, i * 10.0, 0, -50, 0, 0, 0), 5006.0))
+    feed.feed(backlog)
+    prompt = [stamped(mavlink.MAVLink_attitude_message(2000, 0.0, 0.0, 0.0, 0, 0, 0), 5002.001),
+              stamped(mavlink.MAVLink_local_position_ned_message(2000, 100.0, 0, -50, 0, 0, 0), 5002.001)]
+    feed.feed(prompt)
+    assert feed.clock.value == pytest.approx(5000.001)
+    assert feed.at(5001.451).north == pytest.approx(45.0, abs=1e-6)  # boot 1.45 s: between samples 4 and 5
+    span = feed.span()
+    assert span is not None and span[0] == pytest.approx(5001.001) and span[1] == pytest.approx(5002.001)

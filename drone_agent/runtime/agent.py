@@ -225,7 +225,7 @@ class Agent:
     async def _wait_for_pose(self, t: float, timeout: float) -> None:
         """Hold a frame until the poses reach its time (bounded): a replayed log may lag the frames."""
         def covered() -> bool:
-            span = self.poses.history.span()
+            span = self.poses.span()
             finished = self._mavlink is not None and self._mavlink.finished
             return finished or (span is not None and span[1] >= t)
 
