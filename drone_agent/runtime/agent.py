@@ -11,7 +11,6 @@ import asyncio
 import hashlib
 import json
 import logging
-import os
 import random
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -386,8 +385,3 @@ def _seed(agent_id: str) -> int:
     """A per-agent seed for gossip's random choices, stable across restarts and processes."""
     return int.from_bytes(hashlib.blake2b(agent_id.encode(), digest_size=8).digest(), "big")
 
-
-def limit_threads() -> None:
-    """Many agents share few cores: one thread each for OpenCV and BLAS."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    cv2.setNumThreads(1)
