@@ -2,8 +2,9 @@
 
 Measured (tools/eval_real_merge.py prints it): the estimation stage meets the target on the true pairs
 (yaw 0.13 deg, 2.9 m), but histogram matching does not deliver them: 1646 pairs pass 0.6, 12 true.
-So the default merge refuses (no wild transform), and the loose setting (mutual top-3, 10 m, no
-significance test) finds yaw within 3 deg but translation ~16 m: the 10 m target is NOT met.
+With the paper's 3x3 bins the library defaults refuse the merge (no wild transform), and a loose
+setting finds yaw within 3 deg but translation ~16 m. With the agent's own settings (7x7 bins, the
+matching of runtime.map_service.mapping_params) the merge meets issue 4's target (1.1 deg, 6.3 m).
 """
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ from typing import Any
 import pytest
 
 from drone_agent.mapping.params import MappingParams
+from drone_agent.perception.frames import Grid
+from drone_agent.runtime.config import MappingSection, PerceptionSection
+from drone_agent.runtime.map_service import mapping_params
 
 eval_real_merge = pytest.importorskip("tools.eval_real_merge")
 
@@ -57,3 +61,13 @@ def test_loose_matching_recovers_yaw_within_3_degrees(flights: Flights) -> None:
     print("\n" + "\n".join(report.lines()))
     assert report.accepted and report.true_inliers == report.inliers
     assert report.yaw_error_deg <= YAW_TARGET_DEG
+
+
+def test_the_agents_own_settings_meet_the_target(village_dir: Path) -> None:
+    section = PerceptionSection()
+    grid = Grid(section.grid, section.grid, section.sub_grid, section.sub_grid)
+    report = eval_real_merge.evaluate(*eval_real_merge.split_flights(village_dir, grid), mapping_params(MappingSection()))
+    print("\n" + "\n".join(report.lines()))
+    assert report.accepted
+    assert report.yaw_error_deg <= YAW_TARGET_DEG
+    assert report.translation_error_m <= TRANSLATION_TARGET_M

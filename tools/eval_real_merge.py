@@ -31,6 +31,7 @@ from drone_agent.mapping.ransac import robust_align  # noqa: E402
 from drone_agent.mapping.transform import RigidTransform  # noqa: E402
 from drone_agent.perception.descriptor import correlation_matrix, landmark_histogram  # noqa: E402
 from drone_agent.perception.detector import LandmarkDetector  # noqa: E402
+from drone_agent.perception.frames import Grid  # noqa: E402
 from tools.eval_descriptor import ground_plane, project  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "phantom3-village"
@@ -104,10 +105,10 @@ def start_frame(first_pose: np.ndarray, plane: tuple[np.ndarray, np.ndarray], ya
 
 
 def fly(origin: str, paths: list[Path], trajectory: np.ndarray, plane: tuple[np.ndarray, np.ndarray],
-        yaw_deg: float) -> Flight:
+        yaw_deg: float, grid: Grid | None = None) -> Flight:
     """Run one detector over one flight's frames and turn each landmark into a MapLandmark."""
     row_of = {f"{t:.6f}": i for i, t in enumerate(trajectory[:, 0])}
-    detector, found = LandmarkDetector(), []
+    detector, found = LandmarkDetector(grid), []
     for path in paths:
         frame = cv2.imread(str(path))
         if frame is not None:
@@ -127,15 +128,18 @@ def fly(origin: str, paths: list[Path], trajectory: np.ndarray, plane: tuple[np.
     return Flight(origin, landmarks, local_from_world, np.array(world_points).reshape(-1, 3))
 
 
-def split_flights(data: Path) -> tuple[Flight, Flight]:
-    """The survey cut at the middle of its time span into two flights, each in its own frame."""
+def split_flights(data: Path, grid: Grid | None = None) -> tuple[Flight, Flight]:
+    """The survey cut at the middle of its time span into two flights, each in its own frame.
+
+    `grid` is the detector's (default: the paper's 3x3 bins).
+    """
     trajectory, paths = survey(data)
     middle = (float(paths[0].stem) + float(paths[-1].stem)) / 2.0
     plane = ground_plane(data / "config.cfg")
     first = [p for p in paths if float(p.stem) < middle]
     second = [p for p in paths if float(p.stem) >= middle]
-    return (fly("f1", first, trajectory, plane, FLIGHT_YAWS_DEG["f1"]),
-            fly("f2", second, trajectory, plane, FLIGHT_YAWS_DEG["f2"]))
+    return (fly("f1", first, trajectory, plane, FLIGHT_YAWS_DEG["f1"], grid),
+            fly("f2", second, trajectory, plane, FLIGHT_YAWS_DEG["f2"], grid))
 
 
 def evaluate(one: Flight, two: Flight, params: MappingParams) -> MergeReport:
