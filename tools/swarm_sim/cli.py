@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import secrets
+import signal
 import sys
 import time
 from contextlib import ExitStack
@@ -73,6 +74,13 @@ def plan_run(scenario: Scenario, out: Path) -> RunFile:
     return run
 
 
+def stop_drones(drones: list[DroneProcess]) -> None:
+    """SIGTERM every drone and wait for it; a second Ctrl-C meanwhile must not orphan them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for drone in drones:
+        drone.terminate()
+
+
 class Progress:
     """Tracks totals over time: when the last landmark appeared, when the swarm converged."""
 
@@ -132,7 +140,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
             if delay > 0:
                 time.sleep(delay)
             drone.start()
-        stack.callback(lambda: [d.terminate() for d in drones.values()])
+        stack.callback(stop_drones, list(drones.values()))
         observer = stack.enter_context(Observer(groups, SWARM, key))
         partition = scenario.faults.partition
         while True:
@@ -212,4 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm-sim: {out} is not empty; choose another --out or remove it", file=sys.stderr)
         return 2
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return run_sim(scenario, out.resolve())
+    try:
+        return run_sim(scenario, out.resolve())
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted; every drone process was stopped", file=sys.stderr)
+        return 130
