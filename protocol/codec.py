@@ -25,6 +25,7 @@ from protocol.models import (
     LandmarkImage,
     Message,
     MessageKind,
+    PairHint,
     author_of,
 )
 from protocol.wire import decode_body, encode_body
@@ -36,9 +37,13 @@ MAX_BYTES: dict[MessageKind, int] = {
     MessageKind.STATUS: 256 * 1024,
     MessageKind.GLOBAL_MAP: 4 * 1024 * 1024,
     MessageKind.IMAGE: MAX_IMAGE_BYTES + 1024,
+    MessageKind.PAIR_HINT: 1024,
 }
 MAX_PAYLOAD_BYTES = max(MAX_BYTES.values())
-MESSAGE_KIND_OF_KEY: dict[KeyKind, MessageKind] = {key: kind for kind, key in KEY_KIND_OF.items()}
+# What each key kind may carry: an origin's record stream (lm keys) holds descriptors and pair hints.
+MESSAGE_KINDS_OF_KEY: dict[KeyKind, frozenset[MessageKind]] = {
+    key: frozenset(kind for kind, carrier in KEY_KIND_OF.items() if carrier is key) for key in set(KEY_KIND_OF.values())
+}
 _UNPACK_LIMITS: dict[str, Any] = {
     "use_list": False,
     "raw": False,
@@ -86,8 +91,8 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     """Like decode, but also returns the envelope fields (version, kind, author, MAC)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TypeError(f"payload must be bytes, not {type(data).__name__}")
-    expected_kind, key_agent, key_seq = _expectations(keyexpr, swarm)
-    cap = MAX_PAYLOAD_BYTES if expected_kind is None else MAX_BYTES[expected_kind]
+    expected_kinds, key_agent, key_seq = _expectations(keyexpr, swarm)
+    cap = MAX_PAYLOAD_BYTES if expected_kinds is None else max(MAX_BYTES[kind] for kind in expected_kinds)
     if len(data) > cap:
         raise ProtocolError(Reason.TOO_LARGE, f"{len(data)} bytes; cap is {cap}")
     if len(data) <= MAC_BYTES:
@@ -97,7 +102,7 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     version, kind, envelope_swarm, author, body = _unpack_envelope(signed)
     if len(raw) > MAX_BYTES[kind]:
         raise ProtocolError(Reason.TOO_LARGE, f"{kind.name.lower()} of {len(raw)} bytes; cap is {MAX_BYTES[kind]}")
-    if expected_kind is not None and kind is not expected_kind:
+    if expected_kinds is not None and kind not in expected_kinds:
         raise ProtocolError(Reason.KEY_MISMATCH, f"{kind.name.lower()} on a {keyexpr!r} key")
     if envelope_swarm != swarm:
         raise ProtocolError(Reason.WRONG_SWARM, f"message of swarm {envelope_swarm[:40]!r}, expected {swarm!r}")
@@ -108,7 +113,7 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     if key_agent is not None and author != key_agent:
         raise ProtocolError(Reason.KEY_MISMATCH, f"author {author!r} on key {keyexpr!r}")
     message = decode_body(kind, author, body)
-    if key_seq is not None and isinstance(message, (LandmarkDescriptor, LandmarkImage)) and message.seq != key_seq:
+    if key_seq is not None and isinstance(message, (LandmarkDescriptor, PairHint, LandmarkImage)) and message.seq != key_seq:
         raise ProtocolError(Reason.KEY_MISMATCH, f"seq {message.seq} on key {keyexpr!r}")
     return Envelope(version, kind, envelope_swarm, author, message, mac)
 
@@ -126,19 +131,19 @@ def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
     return swarm, author, kind, body
 
 
-def _expectations(keyexpr: str | None, swarm: str) -> tuple[MessageKind | None, str | None, int | None]:
-    """What a payload on `keyexpr` must be: its kind, its author (None for sync queries) and its seq."""
+def _expectations(keyexpr: str | None, swarm: str) -> tuple[frozenset[MessageKind] | None, str | None, int | None]:
+    """What a payload on `keyexpr` must be: its kinds, its author (None for sync queries) and its seq."""
     if keyexpr is None:
         return None, None, None
     parsed = parse_key(keyexpr)
     if parsed.swarm != swarm:
         raise ProtocolError(Reason.WRONG_SWARM, f"key {keyexpr!r} is not of swarm {swarm!r}")
-    kind = MESSAGE_KIND_OF_KEY.get(parsed.kind)
-    if kind is None:
+    kinds = MESSAGE_KINDS_OF_KEY.get(parsed.kind)
+    if kinds is None:
         raise ProtocolError(Reason.KEY_MISMATCH, f"{parsed.kind.value} keys carry no payload")
     # A sync key names the queryable's owner; the request's author is whoever asks.
     author = None if parsed.kind is KeyKind.SYNC else parsed.agent
-    return kind, author, parsed.seq
+    return kinds, author, parsed.seq
 
 
 def _unpack_envelope(signed: bytes) -> tuple[int, MessageKind, str, str, object]:

@@ -26,6 +26,7 @@ MAX_SOURCES_PER_LANDMARK = 256
 MAX_IMAGE_BYTES = 1 << 20
 MAX_COUNT = 2**63 - 1
 MAX_DETAIL_CHARS = 120
+MAX_HINT_MATCHES = 96  # 8 bytes each: a hint fits the 1 KiB cap of a descriptor
 JPEG_MAGIC = b"\xff\xd8\xff"
 
 # Histogram schemes: name -> (wire code, number of bins). Codes are part of the wire format: never reuse one.
@@ -96,6 +97,7 @@ class MessageKind(IntEnum):
     STATUS = 4
     GLOBAL_MAP = 5
     IMAGE = 6
+    PAIR_HINT = 7
 
 
 class LandmarkDescriptor(Frozen):
@@ -120,6 +122,29 @@ class LandmarkDescriptor(Frozen):
         bins = HISTOGRAM_SCHEMES[self.scheme][1]
         if len(self.histogram) != bins:
             raise ValueError(f"scheme {self.scheme} has {bins} bins, histogram has {len(self.histogram)}")
+        return self
+
+
+class PairHint(Frozen):
+    """An alignment `origin` found between origins a < b: the matches (a's seq, b's seq) that agree.
+
+    A record of the origin's stream like its descriptors (same seqs, keys and gossip). Peers do not
+    trust it: they refit and re-test it on their own copies of the landmarks (verification is cheap,
+    the search that found it is not). No matches withdraws the origin's earlier hint for the pair.
+    """
+
+    origin: Id
+    seq: Seq
+    a: Id
+    b: Id
+    matches: Annotated[tuple[tuple[Seq, Seq], ...], Field(max_length=MAX_HINT_MATCHES)]
+
+    @model_validator(mode="after")
+    def _ordered_pair_with_distinct_matches(self) -> Self:
+        if not self.a < self.b:
+            raise ValueError(f"pair must be ordered a < b, got {self.a!r}, {self.b!r}")
+        if len(set(self.matches)) != len(self.matches):
+            raise ValueError("matches repeat")
         return self
 
 
@@ -254,7 +279,7 @@ class LandmarkImage(Frozen):
         return self
 
 
-Message = LandmarkDescriptor | Digest | SyncRequest | Status | GlobalMap | LandmarkImage
+Message = LandmarkDescriptor | PairHint | Digest | SyncRequest | Status | GlobalMap | LandmarkImage
 
 KIND_OF: dict[type[Frozen], MessageKind] = {
     LandmarkDescriptor: MessageKind.DESCRIPTOR,
@@ -263,6 +288,7 @@ KIND_OF: dict[type[Frozen], MessageKind] = {
     Status: MessageKind.STATUS,
     GlobalMap: MessageKind.GLOBAL_MAP,
     LandmarkImage: MessageKind.IMAGE,
+    PairHint: MessageKind.PAIR_HINT,
 }
 
 KEY_KIND_OF: dict[MessageKind, KeyKind] = {
@@ -272,12 +298,13 @@ KEY_KIND_OF: dict[MessageKind, KeyKind] = {
     MessageKind.STATUS: KeyKind.STATUS,
     MessageKind.GLOBAL_MAP: KeyKind.MAP,
     MessageKind.IMAGE: KeyKind.IMAGE,
+    MessageKind.PAIR_HINT: KeyKind.LANDMARK,
 }
 
 
 def author_of(message: Message) -> str:
     """The id of whoever wrote `message` (the envelope carries it once)."""
-    if isinstance(message, (LandmarkDescriptor, LandmarkImage)):
+    if isinstance(message, (LandmarkDescriptor, PairHint, LandmarkImage)):
         return message.origin
     if isinstance(message, SyncRequest):
         return message.requester

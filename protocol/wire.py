@@ -27,6 +27,7 @@ from protocol.models import (
     LandmarkRef,
     Message,
     MessageKind,
+    PairHint,
     SeqRange,
     SourceHealth,
     Status,
@@ -39,6 +40,7 @@ _VEC3 = struct.Struct("<3f")
 _FUSED_FLOATS = struct.Struct("<4f")  # x, y, z, sigma
 _POSE = struct.Struct("<4d")  # x, y, z, yaw
 _ROTATION = struct.Struct("<9d")
+_SEQ_PAIR = struct.Struct("<2I")  # a pair hint's match: (seq in a, seq in b)
 
 
 class _Mismatch(Exception):
@@ -103,6 +105,10 @@ def _descriptor_body(m: LandmarkDescriptor) -> tuple[Any, ...]:
     return (m.seq, floats, HISTOGRAM_SCHEMES[m.scheme][0], m.has_image, m.histogram)
 
 
+def _hint_body(m: PairHint) -> tuple[Any, ...]:
+    return (m.seq, m.a, m.b, b"".join(_SEQ_PAIR.pack(sa, sb) for sa, sb in m.matches))
+
+
 def _digest_body(m: Digest) -> tuple[Any, ...]:
     return (m.next_seq, tuple(sorted(m.held.items())))
 
@@ -145,6 +151,8 @@ def encode_body(message: Message) -> tuple[Any, ...]:
     """The body array of `message`; its author id goes in the envelope instead."""
     if isinstance(message, LandmarkDescriptor):
         return _descriptor_body(message)
+    if isinstance(message, PairHint):
+        return _hint_body(message)
     if isinstance(message, Digest):
         return _digest_body(message)
     if isinstance(message, SyncRequest):
@@ -171,6 +179,15 @@ def _descriptor(author: str, body: tuple[Any, ...]) -> LandmarkDescriptor:
         origin=author, seq=_int(seq), captured_at=captured_at, position=(x, y, z), sigma=sigma,
         scheme=scheme, histogram=_bytes(histogram), density=density, has_image=_bool(has_image),
     )
+
+
+def _hint(author: str, body: tuple[Any, ...]) -> PairHint:
+    seq, a, b, packed = _tuple(body, 4)
+    raw = _bytes(packed)
+    if len(raw) % _SEQ_PAIR.size:
+        raise _Mismatch(f"hint matches of {len(raw)} bytes are not whole seq pairs")
+    return PairHint(origin=author, seq=_int(seq), a=_str(a), b=_str(b),
+                    matches=tuple(_SEQ_PAIR.iter_unpack(raw)))
 
 
 def _unique_dict(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
@@ -262,6 +279,7 @@ _DECODERS: dict[MessageKind, Callable[[str, tuple[Any, ...]], Message]] = {
     MessageKind.STATUS: _status,
     MessageKind.GLOBAL_MAP: _global_map,
     MessageKind.IMAGE: _image,
+    MessageKind.PAIR_HINT: _hint,
 }
 
 

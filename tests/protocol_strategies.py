@@ -20,6 +20,7 @@ from protocol.models import (
     LandmarkImage,
     LandmarkRef,
     Message,
+    PairHint,
     SeqRange,
     SourceHealth,
     Status,
@@ -91,8 +92,13 @@ global_maps = st.builds(
 images = st.builds(
     LandmarkImage, origin=ids, seq=seqs, jpeg=st.binary(max_size=2000).map(lambda tail: JPEG_MAGIC + tail)
 )
+pair_hints = st.builds(
+    lambda origin, seq, pair, matches: PairHint(origin=origin, seq=seq, a=min(pair), b=max(pair), matches=matches),
+    ids, seqs, st.lists(ids, min_size=2, max_size=2, unique=True),
+    st.lists(st.tuples(seqs, seqs), max_size=96, unique=True).map(tuple),
+)
 messages: st.SearchStrategy[Message] = st.one_of(
-    descriptors(), digests, sync_requests, statuses, global_maps, images
+    descriptors(), digests, sync_requests, statuses, global_maps, images, pair_hints
 )
 
 
@@ -124,5 +130,6 @@ def example_messages() -> list[Message]:
             frames={"d01": FramePose(x=0.0, y=0.0, z=0.0, yaw=0.0), "d02": FramePose(x=5.0, y=-2.0, z=0.0, yaw=0.3, rotation=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))},
             landmarks=(FusedLandmark(position=(1.0, 2.0, 0.0), sigma=0.8, sources=(ref, LandmarkRef(origin="d01", seq=3))),),
         ),
+        PairHint(origin="d02", seq=8, a="d01", b="d02", matches=((3, 0), (4, 2), (9, 5))),
         LandmarkImage(origin="d02", seq=7, jpeg=JPEG_MAGIC + bytes(range(200))),
     ]
