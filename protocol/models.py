@@ -130,14 +130,14 @@ class PairHint(Frozen):
 
     A record of the origin's stream like its descriptors (same seqs, keys and gossip). Peers do not
     trust it: they refit and re-test it on their own copies of the landmarks (verification is cheap,
-    the search that found it is not). No matches withdraws the origin's earlier hint for the pair.
+    the search that found it is not). A later hint of the same origin for the pair replaces it.
     """
 
     origin: Id
     seq: Seq
     a: Id
     b: Id
-    matches: Annotated[tuple[tuple[Seq, Seq], ...], Field(max_length=MAX_HINT_MATCHES)]
+    matches: Annotated[tuple[tuple[Seq, Seq], ...], Field(min_length=2, max_length=MAX_HINT_MATCHES)]
 
     @model_validator(mode="after")
     def _ordered_pair_with_distinct_matches(self) -> Self:

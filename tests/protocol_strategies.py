@@ -95,7 +95,7 @@ images = st.builds(
 pair_hints = st.builds(
     lambda origin, seq, pair, matches: PairHint(origin=origin, seq=seq, a=min(pair), b=max(pair), matches=matches),
     ids, seqs, st.lists(ids, min_size=2, max_size=2, unique=True),
-    st.lists(st.tuples(seqs, seqs), max_size=96, unique=True).map(tuple),
+    st.lists(st.tuples(seqs, seqs), min_size=2, max_size=96, unique=True).map(tuple),
 )
 messages: st.SearchStrategy[Message] = st.one_of(
     descriptors(), digests, sync_requests, statuses, global_maps, images, pair_hints

@@ -36,6 +36,7 @@ def test_the_largest_hint_fits_a_descriptors_cap() -> None:
     {"a": "d02", "b": "d01"},
     {"a": "d01", "b": "d01"},
     {"matches": ((3, 0), (3, 0))},
+    {"matches": ((3, 0),)},
     {"matches": tuple((i, i) for i in range(MAX_HINT_MATCHES + 1))},
     {"matches": ((-1, 0),)},
 ])
