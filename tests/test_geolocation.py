@@ -1,13 +1,23 @@
-"""Ground point under a pixel against hand-computed geometry: level, pitched, yawed, and misses."""
+"""Ground point under a pixel against hand-computed geometry (level, pitched, yawed, misses), and from real
+MAVLink bytes through PoseFeed across a heading flip."""
 from __future__ import annotations
 
 import math
+import os
+import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.geolocation import CameraIntrinsics, bin_centre, capture_position, ground_point
-from drone_agent.navigation.pose import Pose
+from drone_agent.navigation.pose import Pose, PoseOutOfRange
+from drone_agent.runtime.mavlink_source import iter_messages
+from drone_agent.runtime.pose_feed import PoseFeed
 
 CAMERA = CameraIntrinsics(fx=400.0, fy=400.0, cx=320.0, cy=240.0)
 
@@ -66,3 +76,58 @@ def test_bin_centres_and_scaled_intrinsics() -> None:
     assert bin_centre(1, 1, (3, 3), (640, 480)) == pytest.approx((320.0, 240.0))
     third = CameraIntrinsics(1220, 1220, 960, 540).scaled(1 / 3)
     assert (third.fx, third.cx, third.cy) == pytest.approx((1220 / 3, 320.0, 180.0))
+
+
+# A multirotor at 85 m flies north at 8 m/s, brakes and flies back, as the simulator's lawnmower and loop
+# routes do at the end of a lap: the velocity passes through zero, so its heading (along the course)
+# flips by 180 deg at that instant and the braking pitch changes sign with it.
+SPEED, BRAKE_S, FLIP_AT, ALTITUDE, BOOT_EPOCH = 8.0, 2.5, 10.0237, 85.0, 1_797_000_000.0
+
+
+def reversal_pose(t: float) -> Pose:
+    """The true pose at boot time t: p = v t - 2 v s Psi((t - t_flip) / s), Psi' = Phi, heading along v."""
+    z = (t - FLIP_AT) / BRAKE_S
+    pdf, cdf = math.exp(-0.5 * z * z) / math.sqrt(2 * math.pi), 0.5 * (1 + math.erf(z / math.sqrt(2)))
+    north = SPEED * t - 2 * SPEED * BRAKE_S * (z * cdf + pdf)
+    accel = -2 * SPEED * pdf / BRAKE_S
+    yaw = 0.0 if t < FLIP_AT else math.pi
+    forward_accel = accel * math.cos(yaw)
+    return Pose(t, north, 0.0, -ALTITUDE, 0.0, -math.atan2(forward_accel, 9.80665), yaw)
+
+
+def write_reversal_tlog(path: Path, rate_hz: float = 20.0) -> None:
+    """ATTITUDE + LOCAL_POSITION_NED at rate_hz as pymavlink packs them, in .tlog records 2 ms after sending."""
+    sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    with path.open("wb") as log:
+        for i in range(int(5 * rate_hz), int(15 * rate_hz)):
+            t = i / rate_hz
+            truth, boot_ms = reversal_pose(t), round(t * 1000)
+            velocity = SPEED * (1 - math.erf((t - FLIP_AT) / BRAKE_S / math.sqrt(2)))
+            record = struct.pack(">Q", round((BOOT_EPOCH + t + 0.002) * 1e6))
+            for msg in (mavlink.MAVLink_attitude_message(boot_ms, truth.roll, truth.pitch, truth.yaw, 0, 0, 0),
+                        mavlink.MAVLink_local_position_ned_message(boot_ms, truth.north, 0, -ALTITUDE, velocity, 0, 0)):
+                log.write(record + msg.pack(sender))
+
+
+def test_a_landmark_seen_while_the_heading_flips_is_refused_not_placed_far_off(tmp_path: Path) -> None:
+    """Simulator run, drone d004: a frame 31 ms before such a flip got an attitude interpolated half way
+    (yaw 90 deg off, pitch ~0) and three landmarks 34-81 m off. Across the flip there is no pose."""
+    write_reversal_tlog(tmp_path / "reversal.tlog")
+    feed = PoseFeed(AutopilotEstimator())
+    feed.feed(iter_messages(str(tmp_path / "reversal.tlog")))
+    assert len(feed.history) == 200
+    camera = CameraIntrinsics(fx=457.0, fy=457.0, cx=320.0, cy=240.0)  # 640x480, 70 deg across
+    corner = bin_centre(0, 0, (3, 3), (640, 480))
+    errors, refused = [], []
+    for t in np.arange(FLIP_AT - 0.5, FLIP_AT + 0.5, 0.007):
+        try:
+            pose = feed.at(BOOT_EPOCH + t)
+        except PoseOutOfRange as error:
+            refused.append((t, str(error)))
+            continue
+        found, truth = ground_point(pose, corner, camera), ground_point(reversal_pose(t), corner, camera)
+        assert found is not None and truth is not None
+        errors.append(float(np.hypot(*(found - truth)[:2])))
+    assert max(errors) < 0.5, f"a frame at the flip was placed {max(errors):.1f} m off"
+    assert refused and all(10.0 < t < 10.05 and "attitude turned 180.0 deg" in why for t, why in refused)
+    assert len(errors) >= 0.9 * (len(errors) + len(refused))

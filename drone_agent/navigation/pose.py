@@ -9,7 +9,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .rotation import lerp_angle
+from .rotation import body_to_ned, lerp_angle, rotation_angle
+
+# Two samples whose attitudes differ by more than this are not interpolated: the attitude in between
+# is unknown (an estimator's yaw reset, a heading flipped at a stop). The real logs' largest step at
+# their position rate is 33 deg in 0.24 s (SITL VTOL); a flip of 180 deg between 20 Hz samples put
+# a simulated landmark 100 m off.
+MAX_ROTATION_STEP_RAD = math.radians(45.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,11 +63,15 @@ class PoseHistory:
 
     Position is linear in time, angles follow the shorter arc. A pose that does not move time forward
     is refused (counted in `rejected`), because the interpolation needs strictly increasing times.
+    Between two poses whose attitudes differ by more than `max_rotation_step_rad` there is no answer.
     """
 
-    def __init__(self, capacity: int = 2048) -> None:
+    def __init__(self, capacity: int = 2048, max_rotation_step_rad: float = MAX_ROTATION_STEP_RAD) -> None:
         if capacity < 2:
             raise ValueError(f"capacity must be >= 2, got {capacity}")
+        if not 0 < max_rotation_step_rad <= math.pi:
+            raise ValueError(f"max_rotation_step_rad must be in (0, pi], got {max_rotation_step_rad}")
+        self.max_rotation_step_rad = max_rotation_step_rad
         self._poses: deque[Pose] = deque(maxlen=capacity)
         self._times: deque[float] = deque(maxlen=capacity)
         self.rejected = 0
@@ -94,6 +104,10 @@ class PoseHistory:
         before = self._poses[i - 1]
         if before.frame != after.frame:
             raise PoseOutOfRange(t, span, f"the local frame was reset between {before.time:.3f} and {after.time:.3f} s")
+        turn = rotation_angle(_attitude(before), _attitude(after))
+        if turn > self.max_rotation_step_rad:
+            raise PoseOutOfRange(t, span, f"the attitude turned {math.degrees(turn):.1f} deg between "
+                                 f"{before.time:.3f} and {after.time:.3f} s: too far to interpolate")
         f = (t - before.time) / (after.time - before.time)
         return Pose(
             time=t,
@@ -105,3 +119,7 @@ class PoseHistory:
             yaw=lerp_angle(before.yaw, after.yaw, f),
             frame=before.frame,
         )
+
+
+def _attitude(pose: Pose) -> np.ndarray:
+    return body_to_ned(pose.roll, pose.pitch, pose.yaw)

@@ -20,6 +20,12 @@ def body_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle (rad, in [0, pi]) of the rotation that takes attitude matrix `a` to `b`."""
+    cosine = (float(np.trace(a.T @ b)) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, cosine)))
+
+
 def wrap_angle(angle: float) -> float:
     """The same angle in [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
