@@ -1,13 +1,20 @@
-"""The deterministic global map: a pure function of the set of landmarks held, with a short hash.
+"""The deterministic global map: a pure function of the landmarks (and pair hints) held, with a short hash.
 
 `GlobalMapBuilder.add()` takes landmarks in any order; `build()` recomputes only the origin pairs whose
 sides changed (cached by a fingerprint of both sides), places origins along the strongest chains and
 fuses landmarks. Same set => same map => same `digest`, byte for byte.
+
+Two ways to find a pair's alignment. With no `searcher`, the builder searches every pair itself. With
+`searcher` set (an agent's own id), it searches only the pairs its own origin is in and reports what
+it found (`findings()`, to publish as hints); every edge of the map, its own included, then comes
+from verified hints (`add_hints()`), so every agent holding the same landmarks and hints builds the
+same map while each searches N - 1 pairs instead of N(N - 1)/2.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields, replace
 
@@ -15,6 +22,7 @@ import numpy as np
 
 from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.frame_graph import Edge, OriginFrame
+from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hint
 from drone_agent.mapping.fusion import (
     FusedLandmark,
     MatchedPair,
@@ -22,7 +30,7 @@ from drone_agent.mapping.fusion import (
     fuse_landmarks,
 )
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.mapping.matching import candidates_from_scores
+from drone_agent.mapping.matching import Candidates, candidates_from_scores
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.ransac import AlignmentResult, robust_align
 from drone_agent.mapping.refine import EdgeMatches, place_and_refine
@@ -32,6 +40,7 @@ ENCODING_VERSION = 1
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 MM = 1000.0
 MICRO = 1_000_000.0
+MAX_HINT_MATCHES = 96  # protocol.models.MAX_HINT_MATCHES (the mapping layer does not import the protocol)
 
 
 @dataclass(frozen=True)
@@ -127,17 +136,46 @@ def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params
     """The pair's outcome from its correlation block; RANSAC is skipped when `cached` saw the same candidates."""
     candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
     key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
-    fingerprints = (first.fingerprint, second.fingerprint)
-    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
     if cached is not None and cached.candidate_key == key:
-        return PairOutcome(cached.stats, match, fingerprints, key, cached.inlier_mask)
+        return _outcome(first, second, candidates, key, cached.stats, cached.inlier_mask)
     rng = np.random.default_rng(pair_seed(first.origin, second.origin))
     result: AlignmentResult = robust_align(first.positions[candidates.index_a],
                                            second.positions[candidates.index_b], params, rng)
+    return _outcome_of(first, second, candidates, key, result)
+
+
+def verify_hints(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
+                 hints: list[PairHint], params: MappingParams) -> PairOutcome:
+    """The pair's outcome from its hints: the verified one with most support (then least RMS) wins."""
+    best: AlignmentResult | None = None
+    for hint in sorted(hints, key=lambda h: h.publisher):
+        result = verify_hint(hint, first.seqs, first.positions, second.seqs, second.positions,
+                             candidates.index_a, candidates.index_b, params)
+        if best is None or (result.accepted, result.inliers, -_finite(result.rms_m)) > (
+                best.accepted, best.inliers, -_finite(best.rms_m)):
+            best = result
+    if best is None:
+        best = AlignmentResult(False, NO_HINT, len(candidates), 0, math.nan, None,
+                               np.zeros(len(candidates), dtype=bool))
+    return _outcome_of(first, second, candidates, key, best)
+
+
+def _finite(value: float) -> float:
+    return value if math.isfinite(value) else math.inf
+
+
+def _outcome_of(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
+                result: AlignmentResult) -> PairOutcome:
     stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
                       result.inliers, result.rms_m, result.transform, result.false_alarms)
     mask = result.inlier_mask if result.accepted else np.zeros(len(candidates), dtype=bool)
-    return PairOutcome(stats, match, fingerprints, key, mask)
+    return _outcome(first, second, candidates, key, stats, mask)
+
+
+def _outcome(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes, stats: PairStats,
+             mask: np.ndarray) -> PairOutcome:
+    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
+    return PairOutcome(stats, match, (first.fingerprint, second.fingerprint), key, mask)
 
 
 def _rounded(values: np.ndarray, scale: float) -> list[int]:
@@ -170,9 +208,13 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
 class GlobalMapBuilder:
     """Grow-only landmark set with a per-pair cache; `build()` gives the same map as a one-shot build."""
 
-    def __init__(self, params: MappingParams | None = None) -> None:
+    def __init__(self, params: MappingParams | None = None, searcher: str | None = None) -> None:
         self.params = params or MappingParams()
+        self.searcher = searcher
         self._landmarks: dict[str, dict[int, MapLandmark]] = {}
+        self._hints: dict[tuple[str, str], dict[str, PairHint]] = {}  # pair -> publisher -> latest hint
+        self._hinted: set[tuple[str, str]] = set()  # pairs whose hints changed since the last build
+        self._searched: dict[tuple[str, str], PairOutcome] = {}  # the searcher's own pairs (hint mode)
         self._origin_sets: dict[str, OriginSet] = {}
         self._dirty: set[str] = set()
         self._pairs: dict[tuple[str, str], PairOutcome] = {}
@@ -209,15 +251,41 @@ class GlobalMapBuilder:
             self._dirty.add(landmark.origin)
         return added
 
+    def add_hints(self, hints: Iterable[PairHint]) -> int:
+        """Take pair hints; a publisher's later hint for a pair replaces its earlier one. Returns how many
+        were taken: hints from outside the pair (only its two drones search it) or stale ones are not."""
+        taken = 0
+        for hint in hints:
+            if hint.publisher not in hint.pair or not hint.a < hint.b:
+                continue
+            held = self._hints.setdefault(hint.pair, {})
+            previous = held.get(hint.publisher)
+            if previous is not None and previous.seq >= hint.seq:
+                continue
+            held[hint.publisher] = hint
+            self._hinted.add(hint.pair)
+            taken += 1
+        return taken
+
+    def findings(self) -> dict[tuple[str, str], tuple[tuple[int, int], ...]]:
+        """What the searcher's own search found, per pair it is in: the inliers' (seq_a, seq_b), or () if none."""
+        found = {}
+        for (a, b), outcome in sorted(self._searched.items()):
+            inliers = outcome.inliers
+            found[(a, b)] = hint_matches(self._origin_sets[a].seqs[inliers.index_a],
+                                         self._origin_sets[b].seqs[inliers.index_b], MAX_HINT_MATCHES)
+        return found
+
     def build(self) -> GlobalMap:
         """The map of everything added so far; pairs whose two sides are unchanged come from the cache."""
-        if self._built is not None and not self._dirty:
+        if self._built is not None and not self._dirty and not self._hinted:
             return self._built
         for origin in sorted(self._dirty):
             held = self._landmarks[origin]
             self.over_cap[origin] = max(0, len(held) - self.params.max_landmarks_per_origin)
             self._origin_sets[origin] = OriginSet.of(origin, held.values(), self.params.max_landmarks_per_origin)
         dirty, self._dirty = self._dirty, set()
+        hinted, self._hinted = self._hinted, set()
         self.pairs_recomputed = self.pairs_realigned = 0
         names = sorted(self._origin_sets)
         for origin in sorted(dirty):
@@ -234,6 +302,10 @@ class GlobalMapBuilder:
                 first, second = (origin, other) if origin < other else (other, origin)
                 oriented = scores if origin < other else scores.T
                 self._realign(first, second, oriented)
+                hinted.discard((first, second))
+        for pair in sorted(hinted):
+            if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
+                self._pairs[pair] = self._from_hints(*pair, self._pairs[pair].match, self._pairs[pair].candidate_key)
         self._built = self._assemble(names)
         return self._built
 
@@ -245,11 +317,29 @@ class GlobalMapBuilder:
                                                          self._origin_sets[second].fingerprint)
 
     def _realign(self, a: str, b: str, scores: np.ndarray) -> None:
-        cached = self._pairs.get((a, b))
-        outcome = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
         self.pairs_recomputed += 1
-        self.pairs_realigned += int(cached is None or cached.candidate_key != outcome.candidate_key)
-        self._pairs[(a, b)] = outcome
+        if self.searcher is None:
+            cached = self._pairs.get((a, b))
+            outcome = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
+            self.pairs_realigned += int(cached is None or cached.candidate_key != outcome.candidate_key)
+            self._pairs[(a, b)] = outcome
+            return
+        if self.searcher in (a, b):
+            cached = self._searched.get((a, b))
+            searched = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
+            self.pairs_realigned += int(cached is None or cached.candidate_key != searched.candidate_key)
+            self._searched[(a, b)] = searched
+            self._pairs[(a, b)] = self._from_hints(a, b, searched.match, searched.candidate_key)
+            return
+        first, second = self._origin_sets[a], self._origin_sets[b]
+        candidates = candidates_from_scores(scores, self.params.min_correlation, self.params.top_k, self.params.mutual)
+        key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
+        self._pairs[(a, b)] = self._from_hints(a, b, MatchedPair(a, b, candidates.index_a, candidates.index_b), key)
+
+    def _from_hints(self, a: str, b: str, match: MatchedPair, key: bytes) -> PairOutcome:
+        candidates = Candidates(match.index_a, match.index_b, np.zeros(match.index_a.size, dtype=np.float32))
+        hints = list(self._hints.get((a, b), {}).values())
+        return verify_hints(self._origin_sets[a], self._origin_sets[b], candidates, key, hints, self.params)
 
     def _assemble(self, names: list[str]) -> GlobalMap:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}

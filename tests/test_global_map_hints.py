@@ -1,0 +1,122 @@
+"""Hint mode: each agent searches only its own pairs, and every edge comes from verified pair hints."""
+from __future__ import annotations
+
+import numpy as np
+
+from drone_agent.mapping.global_map import GlobalMapBuilder, build_global_map
+from drone_agent.mapping.hints import NO_HINT, PENDING, PairHint
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.synthetic import observe, random_pose, random_world
+
+WINDOWS = [(0, 300), (200, 500), (400, 700), (100, 400)]
+
+
+def strip_landmarks(seed: int = 11) -> list[MapLandmark]:
+    """Four origins over overlapping strips of one world, 40 % of their histograms wrong."""
+    rng = np.random.default_rng(seed)
+    world = random_world(rng, 300, (1000.0, 250.0))
+    landmarks: list[MapLandmark] = []
+    for k, (low, high) in enumerate(WINDOWS):
+        inside = np.nonzero((world.positions[:, 0] >= low) & (world.positions[:, 0] < high))[0]
+        landmarks += observe(world, f"o{k}", inside, random_pose(rng, 300.0), rng, 0.5, 0.4)
+    return landmarks
+
+
+def gossip_round(builders: dict[str, GlobalMapBuilder], published: list[PairHint]) -> list[PairHint]:
+    """Every builder builds; each publishes what its own search found (as an agent would); all take all hints."""
+    fresh = []
+    for name, builder in builders.items():
+        builder.build()
+        for (a, b), matches in builder.findings().items():
+            if matches:
+                fresh.append(PairHint(name, len(published) + len(fresh), a, b, matches))
+    for builder in builders.values():
+        builder.add_hints(fresh)
+    return published + fresh
+
+
+def test_agents_that_search_only_their_own_pairs_agree_with_each_other_and_with_a_full_search() -> None:
+    landmarks = strip_landmarks()
+    full = build_global_map(landmarks)
+    builders = {f"o{k}": GlobalMapBuilder(searcher=f"o{k}") for k in range(len(WINDOWS))}
+    for builder in builders.values():
+        builder.add(landmarks)
+    hints = gossip_round(builders, [])
+    maps = {name: builder.build() for name, builder in builders.items()}
+    assert len({m.digest for m in maps.values()}) == 1
+    one = next(iter(maps.values()))
+    accepted = {pair for pair, stats in one.pairs.items() if stats.accepted}
+    assert accepted == {pair for pair, stats in full.pairs.items() if stats.accepted}
+    assert len({frame.root for frame in one.frames.values()}) == 1
+    for pair in accepted:
+        assert one.pairs[pair].inliers == full.pairs[pair].inliers
+        assert np.allclose(one.pairs[pair].b_from_a.translation, full.pairs[pair].b_from_a.translation, atol=1e-6)
+    assert len(hints) == 2 * len(accepted)  # both drones of each aligned pair found it
+
+
+def test_an_observer_that_searches_nothing_rebuilds_the_same_map_from_the_hints() -> None:
+    landmarks = strip_landmarks()
+    builders = {f"o{k}": GlobalMapBuilder(searcher=f"o{k}") for k in range(len(WINDOWS))}
+    for builder in builders.values():
+        builder.add(landmarks)
+    hints = gossip_round(builders, [])
+    observer = GlobalMapBuilder(searcher="operator")
+    observer.add(landmarks)
+    observer.add_hints(reversed(hints))
+    assert observer.findings() == {}
+    assert observer.build().digest == builders["o0"].build().digest
+
+
+def test_without_hints_nothing_is_aligned_and_the_reason_says_so() -> None:
+    built = GlobalMapBuilder(searcher="o0")
+    built.add(strip_landmarks())
+    result = built.build()
+    assert not any(stats.accepted for stats in result.pairs.values())
+    assert {stats.reason for pair, stats in result.pairs.items() if "o0" not in pair} == {NO_HINT}
+
+
+def test_a_hint_naming_landmarks_not_held_yet_waits_then_counts() -> None:
+    landmarks = strip_landmarks()
+    searcher = GlobalMapBuilder(searcher="o0")
+    searcher.add(landmarks)
+    searcher.build()
+    matches = searcher.findings()[("o0", "o1")]
+    assert matches
+    missing = {seq_b for _, seq_b in matches[:1]}
+    partial = [lm for lm in landmarks if not (lm.origin == "o1" and lm.seq in missing)]
+    observer = GlobalMapBuilder(searcher="operator")
+    observer.add(partial)
+    observer.add_hints([PairHint("o0", 0, "o0", "o1", matches)])
+    assert observer.build().pairs[("o0", "o1")].reason == PENDING
+    observer.add([lm for lm in landmarks if lm.origin == "o1" and lm.seq in missing])
+    assert observer.build().pairs[("o0", "o1")].accepted
+
+
+def test_a_forged_hint_fails_verification_and_an_outsiders_hint_is_not_taken() -> None:
+    landmarks = strip_landmarks()
+    observer = GlobalMapBuilder(searcher="operator")
+    observer.add(landmarks)
+    seqs_0 = sorted(lm.seq for lm in landmarks if lm.origin == "o0")
+    seqs_2 = sorted(lm.seq for lm in landmarks if lm.origin == "o2")
+    forged = tuple(zip(seqs_0[:20], seqs_2[-20:]))  # o0 and o2 share no ground
+    assert observer.add_hints([PairHint("o2", 5, "o0", "o2", forged)]) == 1
+    assert observer.add_hints([PairHint("o1", 6, "o0", "o2", forged)]) == 0
+    stats = observer.build().pairs[("o0", "o2")]
+    assert not stats.accepted and stats.reason != NO_HINT
+
+
+def test_a_later_hint_of_the_same_publisher_replaces_its_earlier_one_and_an_older_is_ignored() -> None:
+    landmarks = strip_landmarks()
+    searcher = GlobalMapBuilder(searcher="o0")
+    searcher.add(landmarks)
+    searcher.build()
+    good = searcher.findings()[("o0", "o1")]
+    seqs_1 = sorted(lm.seq for lm in landmarks if lm.origin == "o1")
+    bad = tuple(zip([s for s, _ in good], reversed(seqs_1[: len(good)])))
+    observer = GlobalMapBuilder(searcher="operator")
+    observer.add(landmarks)
+    observer.add_hints([PairHint("o0", 3, "o0", "o1", good)])
+    assert observer.build().pairs[("o0", "o1")].accepted
+    assert observer.add_hints([PairHint("o0", 2, "o0", "o1", bad)]) == 0
+    assert observer.add_hints([PairHint("o0", 4, "o0", "o1", bad)]) == 1
+    assert not observer.build().pairs[("o0", "o1")].accepted
