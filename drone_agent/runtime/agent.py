@@ -3,6 +3,7 @@
 Data flow: camera frames + MAVLink poses -> LandmarkPipeline -> StateStore (committed first) ->
 GossipDriver (published) -> MapService. Peers' landmarks come back through the ZenohLink, are
 verified by the protocol codec, held by the gossip core, written to state in batches and mapped.
+What the map's own search finds goes out the same way, as pair hints in the agent's record stream.
 Blocking work (SQLite commits, map rebuilds) runs off the loop; the loop only routes.
 """
 from __future__ import annotations
@@ -104,16 +105,19 @@ class Agent:
         replay = not self.camera.live
         self.poses = PoseFeed(make_estimator(config.mavlink.estimator), capacity=1 << 17 if replay else 4096)
         self.map = MapService(self.id, mapping_params(config.mapping), config.mapping.rebuild_interval_s,
-                              config.mapping.build_share,
-                              self._map_built)
+                              config.mapping.build_share, self._map_built, self._hint_found)
         self.own_landmarks = 0
         self.peer_landmarks = 0
+        self.own_hints = 0
+        self.peer_hints = 0
         self._key = b""
         self._store: StateStore | None = None
         self._driver: GossipDriver | None = None
         self._link: ZenohLink | None = None
         self._mavlink: MavlinkSource | None = None
         self._pending_peers: list[HeldLandmark] = []
+        self._hint_tasks: set[asyncio.Task[None]] = set()
+        self._own_seq = asyncio.Lock()  # landmarks and hints share one seq space: number and commit in turn
         self._poses_changed = asyncio.Condition()
         self._started_at = 0.0
 
@@ -173,6 +177,7 @@ class Agent:
             for task in tasks:
                 task.cancel()
             results = await asyncio.gather(*tasks, return_exceptions=True)
+            await asyncio.gather(*self._hint_tasks, return_exceptions=True)  # commits in flight finish
             for task, result in zip(tasks, results):
                 if isinstance(result, Exception):
                     log.error("task %s failed: %r", task.get_name(), result)
@@ -244,38 +249,67 @@ class Agent:
 
     async def _publish_own(self, observation: Observation) -> None:
         """Number, encode and commit the landmark, then publish it: state first, so nothing is lost."""
-        store, driver = self._store, self._driver
-        assert store is not None and driver is not None
-        seq = await asyncio.to_thread(store.allocate_seq)
-        descriptor = models.LandmarkDescriptor(
+        ok, jpeg = cv2.imencode(".jpg", observation.frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
+        descriptor = await self._commit_own(lambda seq: models.LandmarkDescriptor(
             origin=self.id, seq=seq, captured_at=max(0.0, observation.captured_at),
             position=observation.position, sigma=observation.sigma, scheme=MAP_SCHEME,
             histogram=observation.histogram.tobytes(), density=observation.density, has_image=True,
-        )
-        blob = self._encode(descriptor)
-        ok, jpeg = cv2.imencode(".jpg", observation.frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
-        await asyncio.to_thread(store.add_own, seq, blob, jpeg.tobytes() if ok else None)
-        driver.add_local(seq, blob)
+        ), jpeg.tobytes() if ok else None)
+        assert isinstance(descriptor, models.LandmarkDescriptor)
         self.map.add(descriptor)
         self.own_landmarks += 1
         if self.on_own_landmark is not None:
             self.on_own_landmark(descriptor, observation)
-        log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, seq,
+        log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, descriptor.seq,
                  observation.position[0], observation.position[1], observation.sigma)
 
+    async def _commit_own(self, record_at: Callable[[int], models.LandmarkDescriptor | models.PairHint],
+                          jpeg: bytes | None) -> models.LandmarkDescriptor | models.PairHint:
+        """The next own seq's record, committed to state and then published (one at a time)."""
+        store, driver = self._store, self._driver
+        assert store is not None and driver is not None
+        async with self._own_seq:
+            seq = await asyncio.to_thread(store.allocate_seq)
+            record = record_at(seq)
+            blob = self._encode(record)
+            await asyncio.to_thread(store.add_own, seq, blob, jpeg)
+            driver.add_local(seq, blob)
+        return record
+
+    def _hint_found(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
+        """The map's own search found an alignment worth telling: publish it (off this callback)."""
+        task = asyncio.get_running_loop().create_task(self._publish_hint(pair, matches))
+        self._hint_tasks.add(task)
+        task.add_done_callback(self._hint_tasks.discard)
+
+    async def _publish_hint(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
+        """Number, commit and publish a pair hint like a landmark; the map takes it back as any peer's."""
+        if self._store is None or self._driver is None:
+            return
+        hint = await self._commit_own(
+            lambda seq: models.PairHint(origin=self.id, seq=seq, a=pair[0], b=pair[1], matches=matches), None)
+        assert isinstance(hint, models.PairHint)
+        self.map.add_hint(hint)
+        self.own_hints += 1
+        log.info("pair hint origin=%s seq=%d pair=%s/%s matches=%d", self.id, hint.seq, pair[0], pair[1], len(matches))
+
     async def _settle(self) -> None:
-        """After a replay: let the last map build finish before the run ends."""
-        while self.map.busy:
+        """After a replay: let the last map build and the hints it found finish before the run ends."""
+        while self.map.busy or self._hint_tasks:
             await asyncio.sleep(0.05)
 
     # --- peers' landmarks ---------------------------------------------------------------------
 
     def _peer_landmark(self, received: Received) -> None:
-        """A new peer landmark, verified and held by the core: queue it for state, add it to the map."""
-        descriptor = received.message
-        assert isinstance(descriptor, models.LandmarkDescriptor)
-        self._pending_peers.append(HeldLandmark(descriptor.origin, descriptor.seq, received.payload))
-        self.map.add(descriptor)
+        """A new peer record (landmark or pair hint), verified and held by the core: queue it for state, map it."""
+        record = received.message
+        assert isinstance(record, (models.LandmarkDescriptor, models.PairHint))
+        self._pending_peers.append(HeldLandmark(record.origin, record.seq, received.payload))
+        if isinstance(record, models.PairHint):
+            self.map.add_hint(record)
+            self.peer_hints += 1
+            return
+        self.map.add(record)
         self.peer_landmarks += 1
 
     async def _flush_peers_forever(self, stop: asyncio.Event) -> None:

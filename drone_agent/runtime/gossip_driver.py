@@ -13,7 +13,7 @@ from collections.abc import Callable
 from drone_agent.gossip import Fetch, GossipCore, Publish, SendDigest
 from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
 from protocol.keys import KeyKind, digest_key, landmark_key
-from protocol.models import Digest, LandmarkDescriptor, Message, SeqRange, SyncRequest
+from protocol.models import Digest, LandmarkDescriptor, Message, PairHint, SeqRange, SyncRequest
 
 LOG = logging.getLogger(__name__)
 Encoder = Callable[[Message], bytes]
@@ -88,7 +88,7 @@ class GossipDriver:
 
     def _take_landmark(self, received: Received) -> None:
         key = received.key
-        if not isinstance(received.message, LandmarkDescriptor) or key.seq is None:
+        if not isinstance(received.message, (LandmarkDescriptor, PairHint)) or key.seq is None:
             return
         if self.core.receive_landmark(key.agent, key.seq, received.payload, self._now()):
             self._on_new_landmark(received)

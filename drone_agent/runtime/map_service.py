@@ -3,6 +3,9 @@
 Rebuilds run in one worker thread (the builder is not shared between threads), at most one at a
 time, and coalesce: everything that arrived during a build goes into the next one. The loop only
 ever sees finished, immutable results.
+
+The agent searches only the pairs its own origin is in; what it finds goes out as pair hints
+(`on_hint`), and every edge of its map comes from verified hints, its own among them.
 """
 from __future__ import annotations
 
@@ -20,12 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, Model
+from drone_agent.mapping.hints import PairHint
 from protocol import models
 
 log = logging.getLogger(__name__)
 
 MAP_SCHEME = "hsv888"
 MAP_THREAD_NICE = 10
+Pair = tuple[str, str]
+Matches = tuple[tuple[int, int], ...]
 
 
 @dataclass(frozen=True)
@@ -36,6 +42,7 @@ class MapResult:
     snapshot: models.GlobalMap
     landmarks: int
     build_s: float
+    findings: dict[Pair, Matches]
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -66,6 +73,21 @@ def to_map_landmark(descriptor: models.LandmarkDescriptor) -> MapLandmark | None
         np.array(descriptor.position, dtype=np.float64),
         np.frombuffer(descriptor.histogram, dtype=np.uint8),
     )
+
+
+def to_map_hint(hint: models.PairHint) -> PairHint:
+    """The mapping layer's view of a pair hint."""
+    return PairHint(hint.origin, hint.seq, hint.a, hint.b, hint.matches)
+
+
+def worth_publishing(previous: Matches | None, found: Matches) -> bool:
+    """A finding goes out when it is new, or when it differs from the last one sent by over a quarter:
+    every landmark can move an inlier, and a hint per rebuild would cost more than it tells."""
+    if not found:
+        return False
+    if previous is None:
+        return True
+    return len(set(found) ^ set(previous)) > len(previous) // 4
 
 
 def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
@@ -103,16 +125,21 @@ class MapService:
     """Owns the GlobalMapBuilder; feeds it in batches and rebuilds in a worker thread."""
 
     def __init__(self, agent: str, params: MappingParams, min_interval_s: float, build_share: float,
-                 on_result: Callable[[MapResult], None]) -> None:
+                 on_result: Callable[[MapResult], None],
+                 on_hint: Callable[[Pair, Matches], None] | None = None) -> None:
+        """`on_hint(pair, matches)` is asked to publish what this agent's own search found."""
         self.agent = agent
         self.min_interval_s = min_interval_s
         self.build_share = build_share
         self.skipped: Counter[str] = Counter()
         self.latest: MapResult | None = None
         self.builds = 0
-        self._builder = GlobalMapBuilder(params)
+        self._builder = GlobalMapBuilder(params, searcher=agent)
         self._full_rotation = params.model is Model.RIGID6
         self._pending: list[tuple[MapLandmark, float]] = []
+        self._pending_hints: list[PairHint] = []
+        self._published: dict[Pair, Matches] = {}
+        self._on_hint = on_hint
         self._sigmas: dict[tuple[str, int], float] = {}  # worker thread only
         self._held = 0
         self._running = False
@@ -122,8 +149,8 @@ class MapService:
 
     @property
     def busy(self) -> bool:
-        """True while landmarks wait for a build, or a build is running."""
-        return bool(self._pending) or self._wanted.is_set() or self._running
+        """True while landmarks or hints wait for a build, or a build is running."""
+        return bool(self._pending) or bool(self._pending_hints) or self._wanted.is_set() or self._running
 
     def add(self, descriptor: models.LandmarkDescriptor) -> None:
         """Queue one held descriptor for the next build."""
@@ -132,6 +159,13 @@ class MapService:
             self.skipped["unsupported_scheme"] += 1
             return
         self._pending.append((landmark, descriptor.sigma))
+        self._wanted.set()
+
+    def add_hint(self, hint: models.PairHint) -> None:
+        """Queue one held pair hint for the next build; an own hint also marks its finding as published."""
+        if hint.origin == self.agent:
+            self._published[(hint.a, hint.b)] = hint.matches
+        self._pending_hints.append(to_map_hint(hint))
         self._wanted.set()
 
     async def run(self, stop: asyncio.Event) -> None:
@@ -148,27 +182,36 @@ class MapService:
                     return
                 self._wanted.clear()
                 batch, self._pending = self._pending, []
+                hints, self._pending_hints = self._pending_hints, []
                 self._running = True
                 try:
-                    result = await loop.run_in_executor(self._executor, self._build, batch)
+                    result = await loop.run_in_executor(self._executor, self._build, batch, hints)
                 finally:
                     self._running = False
                 self.latest = result
                 self.builds += 1
                 self._on_result(result)
+                self._publish_findings(result.findings)
                 idle = result.build_s * (1.0 / self.build_share - 1.0)
                 await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
             self._executor.shutdown(wait=True, cancel_futures=True)
 
-    def _build(self, batch: list[tuple[MapLandmark, float]]) -> MapResult:
+    def _publish_findings(self, findings: dict[Pair, Matches]) -> None:
+        for pair, found in findings.items():
+            if self._on_hint is not None and worth_publishing(self._published.get(pair), found):
+                self._published[pair] = found
+                self._on_hint(pair, found)
+
+    def _build(self, batch: list[tuple[MapLandmark, float]], hints: list[PairHint]) -> MapResult:
         started = time.perf_counter()
         for landmark, sigma in batch:
             self._sigmas[landmark.key] = sigma
         self._held += self._builder.add(landmark for landmark, _ in batch)
+        self._builder.add_hints(hints)
         built = self._builder.build()
         wire = snapshot(self.agent, built, self._sigmas, self._full_rotation)
-        return MapResult(built, wire, self._held, time.perf_counter() - started)
+        return MapResult(built, wire, self._held, time.perf_counter() - started, self._builder.findings())
 
 
 async def _wait_either(event: asyncio.Event, stop: asyncio.Event) -> None:
