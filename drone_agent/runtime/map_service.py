@@ -81,13 +81,14 @@ def to_map_hint(hint: models.PairHint) -> PairHint:
 
 
 def worth_publishing(previous: Matches | None, found: Matches) -> bool:
-    """A finding goes out when it is new, or when it differs from the last one sent by over a quarter:
-    every landmark can move an inlier, and a hint per rebuild would cost more than it tells."""
-    if not found:
+    """A finding goes out when it is the pair's first, or has a quarter more inliers than the last sent.
+
+    Peers refit a hint over their own candidates, so an older hint of the same alignment already
+    brings in the newer inliers: a hint per rebuild would cost bytes and tell nothing new.
+    """
+    if len(found) < 2:
         return False
-    if previous is None:
-        return True
-    return len(set(found) ^ set(previous)) > len(previous) // 4
+    return previous is None or len(found) >= max(len(previous) + 2, 1.25 * len(previous))
 
 
 def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],

@@ -1,0 +1,69 @@
+"""MapService: rebuilds off the loop, findings published as hints, and hints taken back into the map."""
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+
+from drone_agent.mapping import MappingParams
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
+from protocol import models
+from test_global_map_hints import strip_landmarks
+
+BOUND_S = 60.0
+
+
+def test_a_finding_is_published_when_first_or_a_quarter_larger() -> None:
+    four = ((1, 1), (2, 2), (3, 3), (4, 4))
+    assert not worth_publishing(None, ((1, 1),))
+    assert worth_publishing(None, four)
+    assert not worth_publishing(four, four[:3] + ((9, 9),))
+    assert not worth_publishing(four, four + ((5, 5),))
+    assert worth_publishing(four, four + ((5, 5), (6, 6)))
+
+
+def descriptor(landmark: MapLandmark) -> models.LandmarkDescriptor:
+    x, y, z = (float(v) for v in landmark.position)
+    return models.LandmarkDescriptor(origin=landmark.origin, seq=landmark.seq, captured_at=1.0, position=(x, y, z),
+                                     sigma=0.5, scheme="hsv888", histogram=landmark.histogram.tobytes(),
+                                     density=0.5, has_image=False)
+
+
+def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:
+    async def fleet() -> dict[str, MapResult]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        names = sorted({d.origin for d in landmarks})
+        latest: dict[str, MapResult] = {}
+        services: dict[str, MapService] = {}
+        seqs = iter(range(10_000, 20_000))
+
+        def publisher(name: str) -> Callable[[tuple[str, str], tuple[tuple[int, int], ...]], None]:
+            def publish(pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
+                hint = models.PairHint(origin=name, seq=next(seqs), a=pair[0], b=pair[1], matches=matches)
+                for service in services.values():
+                    service.add_hint(hint)
+            return publish
+
+        for name in names:
+            services[name] = MapService(name, MappingParams(), 0.01, 1.0,
+                                        lambda result, name=name: latest.__setitem__(name, result), publisher(name))
+            for d in landmarks:
+                services[name].add(d)
+        stop = asyncio.Event()
+        runs = [asyncio.create_task(service.run(stop)) for service in services.values()]
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + BOUND_S
+        while loop.time() < deadline:
+            await asyncio.sleep(0.05)
+            if len(latest) == len(names) and not any(s.busy for s in services.values()):
+                break
+        stop.set()
+        await asyncio.gather(*runs)
+        return latest
+
+    latest = asyncio.run(fleet())
+    assert len({result.map.digest for result in latest.values()}) == 1
+    result = next(iter(latest.values()))
+    assert len({frame.root for frame in result.map.frames.values()}) == 1
+    assert sum(stats.accepted for stats in result.map.pairs.values()) >= 3
+    assert all(len(r.snapshot.frames) == 4 for r in latest.values())
