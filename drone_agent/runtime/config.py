@@ -31,6 +31,7 @@ from pydantic import (
     model_validator,
 )
 
+from drone_agent.runtime.zenoh_inserts import json5_inserts
 from protocol.keys import check_id
 
 ENV_PREFIX = "DRONE_AGENT__"
@@ -216,14 +217,8 @@ class ZenohSection(_Section):
         Start from ``zenoh.Config.from_file(config_file)`` when a file is set, else ``zenoh.Config()``;
         empty endpoint lists leave Zenoh's own choice alone; inline overrides come last and win.
         """
-        inserts = [("mode", json.dumps(self.mode))]
-        if self.listen:
-            inserts.append(("listen/endpoints", json.dumps(self.listen)))
-        if self.connect:
-            inserts.append(("connect/endpoints", json.dumps(self.connect)))
-        inserts.append(("scouting/multicast/enabled", json.dumps(self.multicast_scouting)))
-        inserts.extend((key, json.dumps(value)) for key, value in self.overrides.items())
-        return inserts
+        return json5_inserts(self.mode, self.listen, self.connect, self.multicast_scouting,
+                             ((key, json.dumps(value)) for key, value in self.overrides.items()))
 
 
 class LoggingSection(_Section):

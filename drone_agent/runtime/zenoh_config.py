@@ -5,13 +5,14 @@ A bad setting raises ValueError naming the setting, at start-up, before any sess
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import zenoh
+
+from drone_agent.runtime.zenoh_inserts import json5_inserts
 
 Mode = Literal["peer", "client", "router"]
 
@@ -29,14 +30,7 @@ class ZenohSettings:
 
     def json5_inserts(self) -> list[tuple[str, str]]:
         """(config path, JSON5 value) pairs in the order they are applied."""
-        inserts = [("mode", json.dumps(self.mode))]
-        if self.listen:
-            inserts.append(("listen/endpoints", json.dumps(list(self.listen))))
-        if self.connect:
-            inserts.append(("connect/endpoints", json.dumps(list(self.connect))))
-        inserts.append(("scouting/multicast/enabled", json.dumps(self.multicast_scouting)))
-        inserts.extend(self.overrides)
-        return inserts
+        return json5_inserts(self.mode, self.listen, self.connect, self.multicast_scouting, self.overrides)
 
 
 def parse_override(text: str) -> tuple[str, str]:
