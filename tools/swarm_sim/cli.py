@@ -18,12 +18,14 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
+from drone_agent.runtime.state import STATE_FILE_NAME
 from protocol import models
 from tools.swarm_sim.fleet import drone_name, plan_fleet
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.network import TwoCells
 from tools.swarm_sim.observer import Observer
 from tools.swarm_sim.processes import DroneProcess
+from tools.swarm_sim.records import read_own_records
 from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, write_png
 from tools.swarm_sim.runfile import Node, RunFile
 from tools.swarm_sim.scenario import Scenario, ScenarioError, load_scenario
@@ -187,7 +189,8 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                      converged_s=progress.converged_at, cpu_s=facts_cpu,
                      peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest},
                      peak_pss_mb={n: d.peak_pss_mb for n, d in drones.items() if n in honest})
-    report = build_report(plans, {n: s for n, s in statuses.items() if n in honest}, snapshot, truths, facts)
+    records = {name: read_own_records(run.agent_dir(name) / "state" / STATE_FILE_NAME) for name in honest}
+    report = build_report(plans, {n: s for n, s in statuses.items() if n in honest}, snapshot, truths, facts, records)
     report["scenario"] = scenario.model_dump()
     report["exit_codes"] = {n: d.exit_codes for n, d in drones.items()}
     (out / "report.json").write_text(json.dumps(report, indent=1, default=str))

@@ -13,6 +13,7 @@ import numpy as np
 from protocol import models
 from protocol.keys import KeyKind
 from tools.swarm_sim.fleet import DronePlan, fleet_truth
+from tools.swarm_sim.records import OwnRecords
 from tools.swarm_sim.report_png import MapLayers, write_map_png
 from tools.swarm_sim.truth import Frame2D, frame_errors, landmark_rms
 from tools.swarm_sim.world import open_world
@@ -50,12 +51,6 @@ def traffic_in(status: models.Status) -> tuple[int, int]:
     """Gossip bytes received (landmarks, digests, catch-up) and all bytes received."""
     gossip = sum(status.traffic[k].bytes_in for k in GOSSIP_KINDS if k in status.traffic)
     return gossip, sum(t.bytes_in for t in status.traffic.values())
-
-
-def descriptor_bytes(status: models.Status) -> float:
-    """The mean size of the descriptors this agent published (its own puts on lm/)."""
-    out = status.traffic.get(KeyKind.LANDMARK)
-    return out.bytes_out / out.msgs_out if out is not None and out.msgs_out else 0.0
 
 
 def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping[str, dict[int, tuple[float, float]]]
@@ -100,17 +95,23 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
 
 def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
                  snapshot: models.GlobalMap | None, truths: Mapping[str, dict[int, tuple[float, float]]],
-                 facts: RunFacts) -> dict[str, Any]:
-    """Every figure of the run, as one JSON-ready document."""
+                 facts: RunFacts, records: Mapping[str, OwnRecords]) -> dict[str, Any]:
+    """Every figure of the run, as one JSON-ready document.
+
+    The byte minimum of an agent is every other agent's descriptors once (their exact encoded sizes);
+    pair hints ride the same stream and count as overhead above it.
+    """
     published = {name: s.own_landmarks for name, s in statuses.items()}
     total = sum(published.values())
-    size = float(np.mean([descriptor_bytes(s) for s in statuses.values() if descriptor_bytes(s)] or [0.0]))
+    all_descriptor_bytes = sum(r.descriptor_bytes for r in records.values())
     agents = {}
     for name, status in sorted(statuses.items()):
         gossip_in, all_in = traffic_in(status)
-        minimum = (total - status.own_landmarks) * size
+        own = records.get(name, OwnRecords())
+        minimum = all_descriptor_bytes - own.descriptor_bytes
         agents[name] = {
             "own_landmarks": status.own_landmarks, "peer_landmarks": status.peer_landmarks,
+            "own_hints": own.hints, "own_hint_bytes": own.hint_bytes,
             "fused_landmarks": status.fused_landmarks, "map_hash": status.map_hash,
             "bytes_in_gossip": gossip_in, "bytes_in_all": all_in,
             "bytes_out": sum(t.bytes_out for t in status.traffic.values()),
@@ -126,7 +127,9 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
                                               else facts.converged_s - facts.last_landmark_s),
         "agents_reporting": len(statuses), "landmarks_published": total,
         "distinct_map_hashes": len({s.map_hash for s in statuses.values()}),
-        "descriptor_bytes": size,
+        "descriptor_bytes": all_descriptor_bytes / max(1, sum(r.descriptors for r in records.values())),
+        "hints_published": sum(r.hints for r in records.values()),
+        "hint_bytes_published": sum(r.hint_bytes for r in records.values()),
         "bytes_ratio_to_minimum": {"mean": float(np.mean(ratios)) if ratios else None, "max": max(ratios, default=None)},
         "peak_rss_mb_max": max(facts.peak_rss_mb.values(), default=None),
         "peak_pss_mb_max": max(facts.peak_pss_mb.values(), default=None),
@@ -175,6 +178,7 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("wall time", f"{report['wall_s']:.0f} s"),
         ("agents reporting", str(report["agents_reporting"])),
         ("landmarks published", str(report["landmarks_published"])),
+        ("pair hints published", f"{report['hints_published']} ({report['hint_bytes_published'] / 1024:.0f} KiB)"),
         ("distinct map hashes", str(report["distinct_map_hashes"])),
         ("aligned origins", f"{acc.get('aligned_origins', 0)}/{acc.get('origins', '-')}"),
         ("max yaw error", f"{fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
