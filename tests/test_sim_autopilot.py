@@ -1,6 +1,7 @@
 """The fake autopilot: pure telemetry values in the start frame, and the real MAVLink 2 UDP stream."""
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 import threading
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from tools.swarm_sim.autopilot import (AutopilotNoise, DriftWalk, FakeAutopilot, StreamRates, TelemetryModel,
-                                       start_frame_for)
+                                       start_frame_for, tick_schedule)
 from tools.swarm_sim.frames import StartFrame, wrap_angle
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.routes import assign_routes, route_through
@@ -192,3 +193,91 @@ def test_autopilot_rejects_bad_settings() -> None:
         FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), system_id=0)
     with pytest.raises(ValueError):
         FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), rates=StreamRates(attitude=0.0))
+
+
+def test_tick_schedule_keeps_every_rate_exact_and_orients_before_positions() -> None:
+    rates = StreamRates(heartbeat=1.0, attitude=20.0, highres_imu=50.0, local_position_ned=20.0)
+    ticks = []
+    for offset, names in tick_schedule(rates):
+        if offset >= 10.0:
+            break
+        ticks.append((offset, names))
+    offsets = [offset for offset, _ in ticks]
+    assert offsets == sorted(set(offsets)), "one tick per instant, in time order"
+    counts = Counter(name for _, names in ticks for name in names)
+    assert counts == {"HEARTBEAT": 10, "ATTITUDE": 200, "HIGHRES_IMU": 500, "LOCAL_POSITION_NED": 200}
+    assert ticks[0] == (0.0, ("HEARTBEAT", "ATTITUDE", "HIGHRES_IMU", "LOCAL_POSITION_NED"))
+    assert ticks[1] == (0.02, ("HIGHRES_IMU",))
+    assert all(names.index("ATTITUDE") < names.index("LOCAL_POSITION_NED") for _, names in ticks
+               if "LOCAL_POSITION_NED" in names)
+
+
+def _datagrams(port: int, seconds: float) -> list[bytes]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        sock.settimeout(0.2)
+        received = []
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                received.append(sock.recv(65535))
+            except TimeoutError:
+                continue
+        return received
+
+
+def test_each_tick_leaves_as_one_datagram_of_consecutive_packets_from_one_instant() -> None:
+    model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), AutopilotNoise(), np.random.default_rng(0),
+                                  60.0)
+    port = _free_udp_port()
+    stop = threading.Event()
+    autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=9,
+                              rates=StreamRates(heartbeat=1.0, attitude=10.0, highres_imu=10.0, local_position_ned=10.0))
+    collector: dict[str, list[bytes]] = {}
+    reader = threading.Thread(target=lambda: collector.setdefault("datagrams", _datagrams(port, 2.5)))
+    reader.start()
+    time.sleep(0.3)
+    autopilot.start()
+    try:
+        reader.join(10.0)
+    finally:
+        stop.set()
+        autopilot.join(5.0)
+    parser = mavutil.mavlink.MAVLink(None)
+    seqs = []
+    assert len(collector["datagrams"]) >= 15
+    for datagram in collector["datagrams"]:
+        messages = parser.parse_buffer(datagram) or []
+        assert parser.total_receive_errors == 0 and parser.buf_len() == 0, "whole packets, good CRCs"
+        kinds = [m.get_type() for m in messages]
+        assert kinds in (["ATTITUDE", "HIGHRES_IMU", "LOCAL_POSITION_NED"],
+                         ["HEARTBEAT", "ATTITUDE", "HIGHRES_IMU", "LOCAL_POSITION_NED"])
+        by_kind = {m.get_type(): m for m in messages}
+        assert by_kind["ATTITUDE"].time_boot_ms == by_kind["LOCAL_POSITION_NED"].time_boot_ms
+        assert abs(by_kind["HIGHRES_IMU"].time_usec / 1000 - by_kind["ATTITUDE"].time_boot_ms) <= 1
+        assert all(m.get_srcSystem() == 9 for m in messages)
+        seqs.extend(m.get_seq() for m in messages)
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs)), "no packet lost or repeated"
+    assert autopilot.skipped == Counter()
+
+
+def test_a_stalled_autopilot_drops_stale_ticks_instead_of_bursting_them() -> None:
+    model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), SILENT, np.random.default_rng(0), 60.0)
+    started = time.monotonic()
+
+    def clock() -> float:  # the process stalls for 3 s, 0.3 s after the start
+        now = time.monotonic()
+        return now + (3.0 if now - started > 0.3 else 0.0)
+
+    stop = threading.Event()
+    autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{_free_udp_port()}", stop, clock=clock,
+                              rates=StreamRates(heartbeat=1.0, attitude=10.0, highres_imu=10.0, local_position_ned=10.0))
+    autopilot.start()
+    try:
+        stop.wait(1.5)
+    finally:
+        stop.set()
+        autopilot.join(5.0)
+    assert not autopilot.thread.is_alive()
+    assert autopilot.skipped["ATTITUDE"] >= 25, "the stalled 3 s were dropped"
+    assert autopilot.sent["ATTITUDE"] <= 10 * 1.5 + 3, "what was sent kept the real rate"

@@ -1,7 +1,10 @@
 """A fake flight controller: real MAVLink 2 over UDP, in the drone's own start frame, with noise and drift.
 
 `TelemetryModel` is the pure part (message field values for time t, noise drawn from a passed-in
-generator); `FakeAutopilot` is the thin thread that owns the pymavlink link and the send schedule.
+generator), `tick_schedule` the pure send schedule; `FakeAutopilot` is the thin thread that owns the
+pymavlink link. The messages due at one instant leave in one UDP datagram, as autopilots and routers
+batch them, and a second of ticks is built in one go: 50 autopilots share two cores with their agents,
+and a thread woken from sleep runs its Python several times slower than a warm one.
 """
 from __future__ import annotations
 
@@ -10,7 +13,7 @@ import os
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -174,7 +177,9 @@ class FakeAutopilot:
     """Streams a TelemetryModel as MAVLink 2 to `address` (e.g. udpout:127.0.0.1:14550) until `stop` is set.
 
     Route time t = clock() - boot_time (default: the clock when the thread starts), so a camera on the same
-    clock and boot_time renders the same instant; time_boot_ms is t in milliseconds.
+    clock and boot_time renders the same instant; time_boot_ms is t in milliseconds. A tick's messages
+    describe its due instant and share one datagram; a tick found more than one period late is dropped
+    (counted in `skipped`), so a stalled autopilot never bursts stale samples.
     """
 
     def __init__(self, model: TelemetryModel, address: str, stop: threading.Event, system_id: int = 1,
@@ -188,6 +193,7 @@ class FakeAutopilot:
         self.model, self.address, self.stop, self.system_id = model, address, stop, system_id
         self.clock, self.boot_time, self.seed = clock, boot_time, seed
         self.sent: Counter[str] = Counter()
+        self.skipped: Counter[str] = Counter()  # messages not sent because the thread fell a tick behind
         self.thread = threading.Thread(target=self.run, name=f"fake-autopilot-{system_id}", daemon=True)
 
     def start(self) -> None:
@@ -206,23 +212,78 @@ class FakeAutopilot:
     def _stream(self, link: Any) -> None:
         rng = np.random.default_rng(self.seed)
         boot = self.clock() if self.boot_time is None else self.boot_time
-        periods = {name: 1.0 / rate for name, rate in self.rates.as_dict().items()}
-        due = dict.fromkeys(periods, self.clock())
+        packets = _PacketSink()
+        mav = mavutil.mavlink.MAVLink(packets, srcSystem=self.system_id, srcComponent=1)
         senders: dict[str, Callable[[TruePose], None]] = {
-            "HEARTBEAT": lambda pose: link.mav.heartbeat_send(**self.model.heartbeat()),
-            "ATTITUDE": lambda pose: link.mav.attitude_send(**self.model.attitude(pose, rng)),
-            "HIGHRES_IMU": lambda pose: link.mav.highres_imu_send(**self.model.highres_imu(pose, rng)),
-            "LOCAL_POSITION_NED": lambda pose: link.mav.local_position_ned_send(
-                **self.model.local_position_ned(pose, rng)),
+            "HEARTBEAT": lambda pose: mav.heartbeat_send(**self.model.heartbeat()),
+            "ATTITUDE": lambda pose: mav.attitude_send(**self.model.attitude(pose, rng)),
+            "HIGHRES_IMU": lambda pose: mav.highres_imu_send(**self.model.highres_imu(pose, rng)),
+            "LOCAL_POSITION_NED": lambda pose: mav.local_position_ned_send(**self.model.local_position_ned(pose, rng)),
         }
+        periods = {name: 1.0 / rate for name, rate in self.rates.as_dict().items()}
+        first = self.clock()
+        schedule = tick_schedule(self.rates)
         while not self.stop.is_set():
-            now = self.clock()
-            ready = [name for name, when in due.items() if when <= now]
-            if ready:
-                pose = self.model.route.pose_at(now - boot)  # one true pose per tick, shared by its messages
-                for name in ready:
+            ticks = []  # (due on the clock, streams, one datagram), PREPARE_S of them at a time
+            for offset, names in _until(schedule, PREPARE_S):
+                due = first + offset
+                pose = self.model.route.pose_at(due - boot)  # one true pose per tick, shared by its messages
+                for name in names:
                     senders[name](pose)
-                    self.sent[name] += 1
-                    late = now - due[name]
-                    due[name] = due[name] + periods[name] if late < periods[name] else now + periods[name]
-            self.stop.wait(max(0.0, min(due.values()) - self.clock()))
+                ticks.append((due, names, packets.take()))
+            for due, names, datagram in ticks:
+                wait = due - self.clock()
+                if wait > 0 and self.stop.wait(wait):
+                    return
+                if -wait > min(periods[name] for name in names):
+                    self.skipped.update(names)  # a stalled thread drops stale ticks rather than burst them
+                    continue
+                link.write(datagram)
+                self.sent.update(names)
+
+
+PREPARE_S = 1.0  # seconds of ticks built per batch
+
+
+class _PacketSink:
+    """Where pymavlink's MAVLink.send writes: collects one tick's packets for a single datagram."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+
+    def write(self, data: bytes | bytearray) -> None:
+        self._parts.append(bytes(data))
+
+    def take(self) -> bytes:
+        data = b"".join(self._parts)
+        self._parts.clear()
+        return data
+
+
+def tick_schedule(rates: StreamRates) -> Iterator[tuple[float, tuple[str, ...]]]:
+    """(seconds after the first tick, streams due) forever, in time order; each stream keeps its exact rate.
+
+    Streams due in the same microsecond share a tick, in `StreamRates.as_dict` order (ATTITUDE before the
+    position it orients).
+    """
+    periods_us = {name: 1e6 / rate for name, rate in rates.as_dict().items()}
+    counts = dict.fromkeys(periods_us, 0)
+    while True:
+        due = {name: round(counts[name] * period) for name, period in periods_us.items()}
+        now_us = min(due.values())
+        names = tuple(name for name in periods_us if due[name] == now_us)
+        for name in names:
+            counts[name] += 1
+        yield now_us / 1e6, names
+
+
+def _until(schedule: Iterator[tuple[float, tuple[str, ...]]], span_s: float) -> Iterator[tuple[float, tuple[str, ...]]]:
+    """The schedule's next ticks covering `span_s` seconds from the first of them (at least one tick)."""
+    offset, names = next(schedule)
+    end = offset + span_s
+    yield offset, names
+    while True:
+        offset, names = next(schedule)
+        yield offset, names
+        if offset >= end:
+            return
