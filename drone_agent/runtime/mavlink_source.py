@@ -1,7 +1,8 @@
 """MAVLink adapter: one pymavlink connection (udpin:, tcp:, serial, .tlog) read in a thread.
 
 Messages reach the asyncio loop in batches (a deque and one `call_soon_threadsafe` per batch, since
-one wake-up per message caps a process near 10k msg/s). Bad bytes and CRC errors are counted, a
+one wake-up per message caps a process near 10k msg/s). An idle reader sleeps until bytes arrive, the
+link's silence deadline or a stop request, never on a polling timer. Bad bytes and CRC errors are counted, a
 silent link turns DEGRADED, a failed link is reopened with exponential backoff, and a .tlog replays
 through the same path as a live link, as fast as possible (losing nothing) or at recorded speed.
 """
@@ -11,6 +12,8 @@ import asyncio
 import enum
 import logging
 import os
+import select
+import socket
 import struct
 import threading
 import time
@@ -170,7 +173,8 @@ class MavlinkSource:
     or as soon as the link has nothing more to read: a quiet link adds no latency, a fast one costs
     one wake-up per batch. `replay_speed` applies to logs only: None replays as fast as the loop
     consumes (never dropping), 1.0 at recorded speed. Live links drop the oldest pending message
-    when `max_pending` is reached.
+    when `max_pending` is reached. `poll_s` bounds an idle wait only on links without a file
+    descriptor to wait on; the others wake for bytes, a silence deadline or `stop()`.
     """
 
     def __init__(
@@ -222,6 +226,7 @@ class MavlinkSource:
         self._batch_size = min(batch_size, max_pending)
         self._batch_s = batch_s
         self._stop = threading.Event()
+        self._wakeup: tuple[socket.socket, socket.socket] | None = None  # (read, write): stop() interrupts a wait
         self._thread = threading.Thread(target=self._run, name=f"mavlink:{url}", daemon=True)
 
     def start(self) -> None:
@@ -233,6 +238,11 @@ class MavlinkSource:
         self._stop.set()
         with self._lock:
             self._lock.notify_all()
+            if self._wakeup is not None:
+                try:
+                    self._wakeup[1].send(b"\0")
+                except OSError:  # the buffer is full: a byte is already waiting
+                    pass
         if self._thread.is_alive():
             self._thread.join(timeout)
 
@@ -244,6 +254,20 @@ class MavlinkSource:
     # --- reader thread -------------------------------------------------------------------------
 
     def _run(self) -> None:
+        pair = socket.socketpair()
+        for end in pair:
+            end.setblocking(False)
+        with self._lock:
+            self._wakeup = pair
+        try:
+            self._connect_loop()
+        finally:
+            with self._lock:
+                self._wakeup = None
+                for end in pair:
+                    end.close()
+
+    def _connect_loop(self) -> None:
         delay = self._backoff_s[0]
         try:
             while not self._stop.is_set():
@@ -308,7 +332,8 @@ class MavlinkSource:
                 if silent >= self._silence_s:
                     self._set_state(LinkState.DEGRADED)
                 if msg is None:
-                    conn.select(self._poll_s)
+                    deadline = self._silence_s if silent < self._silence_s else self._reconnect_after_s
+                    self._idle(conn, deadline - silent)
                 continue
             received = True
             last_message = now
@@ -317,6 +342,18 @@ class MavlinkSource:
                 anchor = self._pace(msg, anchor, self._replay_speed)
             self._enqueue(msg)
         return received
+
+    def _idle(self, conn: Any, timeout: float) -> None:
+        """Wait up to `timeout` s for bytes on the link or a stop request."""
+        fd = getattr(conn, "fd", None)
+        wakeup = self._wakeup
+        if not isinstance(fd, int) or fd < 0 or wakeup is None:
+            conn.select(min(timeout, self._poll_s))
+            return
+        try:
+            select.select([fd, wakeup[0]], [], [], max(0.0, timeout))
+        except (OSError, ValueError) as error:  # the descriptor went bad: the next read reports it
+            log.debug("MAVLink %s: select failed (%s)", self.url, error)
 
     def _pace(self, msg: Any, anchor: tuple[float, float] | None, speed: float) -> tuple[float, float]:
         """Sleep until `msg` is due at `speed`; returns the (possibly new) anchor."""
