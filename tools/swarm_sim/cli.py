@@ -76,11 +76,15 @@ def plan_run(scenario: Scenario, out: Path) -> RunFile:
     return run
 
 
-def stop_drones(drones: list[DroneProcess]) -> None:
-    """SIGTERM every drone and wait for it; a second Ctrl-C meanwhile must not orphan them."""
+def stop_drones(drones: list[DroneProcess], timeout_s: float = 20.0) -> None:
+    """SIGTERM every drone at once, then wait for all (SIGKILL after `timeout_s`); a second Ctrl-C
+    meanwhile must not orphan them. One by one, 50 busy drones took minutes to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for drone in drones:
-        drone.terminate()
+        drone.ask_to_stop()
+    deadline = time.monotonic() + timeout_s
+    for drone in drones:
+        drone.wait_stopped(deadline)
 
 
 class Progress:

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,14 +62,22 @@ class DroneProcess:
 
     def terminate(self, timeout_s: float = 15.0) -> int | None:
         """SIGTERM and wait; SIGKILL if it does not stop in time. The exit code (None if never started)."""
-        if self.process is None:
-            return None
-        if self.alive:
+        self.ask_to_stop()
+        return self.wait_stopped(time.monotonic() + timeout_s)
+
+    def ask_to_stop(self) -> None:
+        """SIGTERM (its CPU so far is booked first), without waiting: many drones stop side by side."""
+        if self.alive and self.process is not None:
             self.sample()
             self.earlier_cpu_s += _cpu_s(self.process.pid)
             self.process.send_signal(signal.SIGTERM)
+
+    def wait_stopped(self, deadline: float) -> int | None:
+        """Wait until `deadline` (monotonic) for the exit, then SIGKILL. The exit code (None if never started)."""
+        if self.process is None:
+            return None
         try:
-            code = self.process.wait(timeout=timeout_s)
+            code = self.process.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             self.process.kill()
             code = self.process.wait()
