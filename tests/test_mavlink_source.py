@@ -338,6 +338,28 @@ def test_a_link_sending_only_garbage_turns_degraded_and_still_stops() -> None:
     asyncio.run(scenario())
 
 
+def test_an_idle_reader_waits_for_its_silence_deadline_yet_stops_at_once() -> None:
+    """No polling timer: a quiet link is noticed at silence_s, and stop() interrupts a long wait."""
+    port = free_port(socket.SOCK_DGRAM)
+
+    async def scenario() -> None:
+        sink = Collector()
+        source = MavlinkSource(f"udpin:127.0.0.1:{port}", asyncio.get_running_loop(), sink.on_batch,
+                               on_state=sink.on_state, silence_s=0.3, reconnect_after_s=600.0, poll_s=600.0)
+        source.start()
+        try:
+            assert await until(lambda: source.stats.connects == 1)
+            await asyncio.to_thread(send_udp_stream, port, range(3), 100)
+            assert await until(lambda: len(sink.messages) == 12)
+            assert await until(lambda: source.state is LinkState.DEGRADED)
+        finally:
+            await asyncio.to_thread(source.stop, 5.0)
+        assert source.finished, "stop() must not wait out a 600 s idle wait"
+        assert sink.states == [LinkState.LIVE, LinkState.DEGRADED, LinkState.STOPPED]
+
+    asyncio.run(scenario())
+
+
 def test_unknown_message_ids_are_dropped_because_their_crc_cannot_be_checked(tmp_path: Path) -> None:
     """Random noise decodes as 'unknown id' messages about 3% of the time; they must not count as traffic."""
     payload = bytes(range(10))
