@@ -40,7 +40,7 @@ def truth_seqs(run_dir: Path, name: str) -> list[int]:
 
 
 def state_seqs(run_dir: Path, name: str) -> list[int]:
-    """The seqs of the own landmarks an agent committed to its SQLite state."""
+    """The seqs of the own records (landmarks and pair hints) an agent committed to its SQLite state."""
     with closing(sqlite3.connect(run_dir / "agents" / name / "state" / "state.sqlite3")) as db:
         return [seq for (seq,) in db.execute("SELECT seq FROM own_landmark ORDER BY seq")]
 
@@ -55,13 +55,13 @@ def assert_accurate(report: dict[str, Any]) -> None:
 
 
 def assert_nothing_lost(report: dict[str, Any], run_dir: Path) -> None:
-    """Every landmark published is held by every agent, and no agent ever reused a seq."""
+    """Every landmark published is held by every agent, and no agent ever reused or skipped a seq."""
     total = report["landmarks_published"]
     assert total > 0
     for name, agent in report["agents"].items():
         assert agent["own_landmarks"] + agent["peer_landmarks"] == total, name
         seqs = state_seqs(run_dir, name)
-        assert seqs == list(range(agent["own_landmarks"])), f"{name} committed the seqs {seqs}"
+        assert seqs == list(range(agent["own_landmarks"] + agent["own_hints"])), f"{name} committed the seqs {seqs}"
         logged = truth_seqs(run_dir, name)
         assert len(set(logged)) == len(logged) and set(logged) <= set(seqs), f"{name} reused a seq: {logged}"
 
