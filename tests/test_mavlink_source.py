@@ -7,6 +7,7 @@ import random
 import socket
 import struct
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -117,6 +118,7 @@ def test_udp_stream_arrives_in_batches_with_crc_errors_counted_and_silence_notic
         source = MavlinkSource(f"udpin:127.0.0.1:{port}", asyncio.get_running_loop(), sink.on_batch,
                                on_state=sink.on_state, silence_s=0.3, reconnect_after_s=30.0)
         source.start()
+        sent_from = time.time()
         try:
             assert await until(lambda: source.stats.connects == 1)
             corrupted = await asyncio.to_thread(send_udp_stream, port, range(50), 10)
@@ -126,8 +128,12 @@ def test_udp_stream_arrives_in_batches_with_crc_errors_counted_and_silence_notic
             assert await until(lambda: len(sink.messages) >= 220 and source.state is LinkState.LIVE)
         finally:
             await asyncio.to_thread(source.stop)
+        received_by = time.time()
         kinds = Counter(m.get_type() for m in sink.messages)
         assert kinds == {"HEARTBEAT": 55, "ATTITUDE": 55, "HIGHRES_IMU": 55, "LOCAL_POSITION_NED": 55}
+        stamps = [m._timestamp for m in sink.messages]  # the host receive time PoseFeed needs
+        assert all(isinstance(t, float) and sent_from <= t <= received_by for t in stamps)
+        assert stamps == sorted(stamps)
         assert all(m.roll != 9.0 for m in sink.messages if m.get_type() == "ATTITUDE")
         assert source.stats.bad_data == corrupted + more == 10
         assert source.stats.receive_errors == 10

@@ -32,7 +32,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported ear
 
 __all__ = [
     "LinkState", "LinkStats", "MavlinkSource", "is_bad", "is_log_file", "iter_messages",
-    "mavutil", "open_connection", "read_record", "replay_wait",
+    "mavutil", "open_connection", "read_record", "replay_wait", "stamp_receive_time",
 ]
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,19 @@ def open_connection(url: str) -> Any:
             raise FileNotFoundError(f"MAVLink log not found: {url}")
         return mavutil.mavlogfile(url, robust_parsing=True)
     # retries=0: one TCP attempt, so that reconnecting follows our backoff, not pymavlink's sleeps.
-    return mavutil.mavlink_connection(url, robust_parsing=True, retries=0)
+    conn = mavutil.mavlink_connection(url, robust_parsing=True, retries=0)
+    conn.post_message = stamp_receive_time
+    return conn
+
+
+def stamp_receive_time(msg: Any) -> None:
+    """All a live link keeps of pymavlink's per-message bookkeeping: the host time of receipt.
+
+    pymavlink's own `post_message` also fills per-system tables, loss counters and a cache holding two
+    copies of every multi-instance message (HIGHRES_IMU is one), which nothing here reads: it cost a
+    third of the reader's CPU per message.
+    """
+    msg._timestamp = time.time()
 
 
 def _receive_errors(conn: Any) -> int:
