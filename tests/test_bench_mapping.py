@@ -1,6 +1,7 @@
 """The mapping benchmark runs and prints every case (figures are its job, not the test's)."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -8,11 +9,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_bench_prints_the_swarm_case_matching_rebuild_and_incremental_rows() -> None:
+def test_bench_prints_the_pairwise_swarm_matching_rebuild_and_incremental_rows() -> None:
     result = subprocess.run(
         [sys.executable, "-m", "tools.bench_mapping", "--held", "300", "--origins", "4", "--repeats", "1",
          "--swarm", "6x20"], cwd=ROOT, capture_output=True, text=True, timeout=240, check=True,
     )
     lines = result.stdout.splitlines()
-    assert [line.split()[0] for line in lines] == ["swarm", "swarm", "match", "full", "incremental"]
-    assert "6 origins x 20 descriptors" in lines[0] and "re-RANSAC'd" in lines[1]
+    assert [line.split()[0] for line in lines] == ["pairwise", "swarm", "swarm", "match", "full", "incremental"]
+    agreed = re.search(r"same decisions in (\d+) of (\d+)", lines[0])
+    assert agreed is not None and agreed.group(1) == agreed.group(2) == "15", lines[0]
+    assert "6 origins x 20 descriptors" in lines[1] and "re-RANSAC'd" in lines[2]

@@ -10,6 +10,9 @@ from enum import Enum
 import numpy as np
 
 
+PRODUCT_WORTH = 8192  # hypotheses x matches from which one matrix product beats the planes (measured)
+
+
 class Model(str, Enum):
     """Which transform family to estimate; the minimal sample size follows from it."""
 
@@ -21,24 +24,33 @@ class Model(str, Enum):
         return 2 if self is Model.YAW4 else 3
 
 
+def _mean(points: np.ndarray) -> np.ndarray:
+    """points.mean(axis=-2), the same bits, without the Python wrapper that costs more than small stacks."""
+    return np.asarray(np.add.reduce(points, axis=-2) / points.shape[-2])
+
+
 def _centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    centroid = points.mean(axis=-2, keepdims=True)
-    return points - centroid, centroid[..., 0, :]
+    centroid = _mean(points)
+    return points - centroid[..., None, :], centroid
 
 
 def fit_yaw_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares yaw + translation for stacks (h, k, 3) of matched points: (h, 3, 3), (h, 3)."""
-    ca, mean_a = _centred(a)
-    cb, mean_b = _centred(b)
-    cross = np.sum(ca[..., 0] * cb[..., 1] - ca[..., 1] * cb[..., 0], axis=-1)
-    dot = np.sum(ca[..., 0] * cb[..., 0] + ca[..., 1] * cb[..., 1], axis=-1)
+    mean_a, mean_b = _mean(a), _mean(b)
+    a_north, a_east = a[..., 0] - mean_a[..., 0, None], a[..., 1] - mean_a[..., 1, None]
+    b_north, b_east = b[..., 0] - mean_b[..., 0, None], b[..., 1] - mean_b[..., 1, None]
+    cross = np.sum(a_north * b_east - a_east * b_north, axis=-1)
+    dot = np.sum(a_north * b_north + a_east * b_east, axis=-1)
     yaw = np.arctan2(cross, dot)
     c, s = np.cos(yaw), np.sin(yaw)
     rotation = np.zeros(yaw.shape + (3, 3))
     rotation[..., 0, 0], rotation[..., 0, 1] = c, -s
     rotation[..., 1, 0], rotation[..., 1, 1] = s, c
     rotation[..., 2, 2] = 1.0
-    translation = mean_b - np.einsum("hij,hj->hi", rotation, mean_a)
+    translation = np.empty(mean_b.shape)
+    translation[..., 0] = mean_b[..., 0] - (c * mean_a[..., 0] - s * mean_a[..., 1])
+    translation[..., 1] = mean_b[..., 1] - (s * mean_a[..., 0] + c * mean_a[..., 1])
+    translation[..., 2] = mean_b[..., 2] - mean_a[..., 2]
     return rotation, translation
 
 
@@ -72,24 +84,106 @@ def spread_batch(model: Model, points: np.ndarray) -> np.ndarray:
     4-DoF: RMS horizontal distance from the centroid (one point, or all stacked vertically, gives 0).
     6-DoF: RMS extent along the second principal axis (collinear points give 0).
     """
-    centred, _ = _centred(points)
     k = points.shape[-2]
     if model is Model.YAW4:
-        return np.asarray(np.sqrt(np.mean(np.sum(centred[..., :2] ** 2, axis=-1), axis=-1)))
+        mean = _mean(points)
+        north, east = points[..., 0] - mean[..., 0, None], points[..., 1] - mean[..., 1, None]
+        return np.asarray(np.sqrt(np.add.reduce(north * north + east * east, axis=-1) / k))
+    centred, _ = _centred(points)
     singular = np.linalg.svd(centred, compute_uv=False)
     return np.asarray(singular[..., 1] / np.sqrt(k))
 
 
+def _yaw_only(rotation: np.ndarray) -> bool:
+    """True when every matrix of the stack is a turn about z: [[c, -s, 0], [s, c, 0], [0, 0, 1]]."""
+    flat = rotation.reshape(-1, 9)
+    return bool((flat[:, [2, 5, 6, 7]] == 0.0).all() and (flat[:, 8] == 1.0).all()
+                and (flat[:, 4] == flat[:, 0]).all() and (flat[:, 1] == -flat[:, 3]).all())
+
+
+def squared_residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
+                            b: np.ndarray) -> np.ndarray:
+    """Squared distances |R·a + T - b|² for h hypotheses against n finite matches: shape (h, n).
+
+    Axis by axis on (h, n) planes, in place (a batched (n, 3) @ (3, 3) product costs far more). For a
+    stack of yaws the z row and column are skipped: adding 0·a or multiplying by 1 changes no bit.
+    """
+    yaw_only = _yaw_only(rotation)
+    total = np.zeros((rotation.shape[0], a.shape[0]))
+    axis, product = np.empty_like(total), np.empty_like(total)
+    for i in range(3):
+        np.subtract.outer(translation[:, i], b[:, i], out=axis)
+        if yaw_only and i == 2:
+            axis += a[:, 2]
+        else:
+            for j in range(2 if yaw_only else 3):
+                np.multiply.outer(rotation[:, i, j], a[:, j], out=product)
+                axis += product
+        axis *= axis
+        total += axis
+    return total
+
+
 def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
                     b: np.ndarray) -> np.ndarray:
-    """Distances |R·a + T - b| for h hypotheses against n matches: shape (h, n).
+    """Distances |R·a + T - b| for h hypotheses against n finite matches: shape (h, n)."""
+    return np.asarray(np.sqrt(squared_residuals_batch(rotation, translation, a, b)))
 
-    Axis by axis on (h, n) planes: a batched (n, 3) @ (3, 3) product per hypothesis costs far more.
+
+def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
+                      b: np.ndarray) -> tuple[np.ndarray, float]:
+    """squared_residuals_batch for a stack of yaws as one product (h, 9) @ (9, n), and how far off it may be.
+
+    About the centroids, with p = a - ā, q = b - b̄, d = p_z - q_z, T' = R·ā + T - b̄ = (u, v, w):
+    |R·p + T' - q|² = |T'|² + 2(cu + sv)p_x + 2(cv - su)p_y - 2u q_x - 2v q_y + 2w d
+                      - 2c(p_x q_x + p_y q_y) - 2s(p_x q_y - p_y q_x) + p_x² + p_y² + q_x² + q_y² + d²,
+    up to (c² + s² - 1)(p_x² + p_y²), which is bounded. Rounding (u = 2^-53; S = the largest centred
+    value or |T'| plus 1; P = the largest |a|, |b| or |T| plus 1): the product is within ~200·u·S² of the
+    expansion, the centring and the plane computation within ~3000·u·P² of the true residual; the
+    bound returned, 1e-11·(S² + P²), is over 25 times both.
     """
-    total = np.zeros((rotation.shape[0], a.shape[0]))
-    for i in range(3):
-        axis = translation[:, i, None] - b[None, :, i]
-        for j in range(3):
-            axis = axis + rotation[:, i, j, None] * a[None, :, j]
-        total += axis * axis
-    return np.asarray(np.sqrt(total))
+    mean_a, mean_b = a.mean(axis=0), b.mean(axis=0)
+    p, q = a - mean_a, b - mean_b
+    c, s = rotation[:, 0, 0], rotation[:, 1, 0]
+    shift_x = (c * mean_a[0] - s * mean_a[1]) + translation[:, 0] - mean_b[0]
+    shift_y = (s * mean_a[0] + c * mean_a[1]) + translation[:, 1] - mean_b[1]
+    shift_z = mean_a[2] + translation[:, 2] - mean_b[2]
+    coefficients = np.column_stack([
+        shift_x * shift_x + shift_y * shift_y + shift_z * shift_z, 2.0 * (c * shift_x + s * shift_y),
+        2.0 * (c * shift_y - s * shift_x), -2.0 * shift_x, -2.0 * shift_y, 2.0 * shift_z, -2.0 * c, -2.0 * s,
+        np.ones_like(c)])
+    depth = p[:, 2] - q[:, 2]
+    features = np.column_stack([
+        np.ones_like(depth), p[:, 0], p[:, 1], q[:, 0], q[:, 1], depth,
+        p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1], p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0],
+        p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1] + q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + depth * depth])
+    centred = max(float(np.max(np.abs(p))), float(np.max(np.abs(q))))
+    shift = max(float(np.max(np.abs(shift_x))), float(np.max(np.abs(shift_y))), float(np.max(np.abs(shift_z))))
+    plain = max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), float(np.max(np.abs(translation))))
+    defect = float(np.max(np.abs(c * c + s * s - 1.0)))
+    error = 1e-11 * ((centred + shift + 1.0) ** 2 + (plain + 1.0) ** 2) + 2.0 * defect * centred ** 2
+    return coefficients @ features.T, error
+
+
+def _row_counts(mask: np.ndarray) -> np.ndarray:
+    """True entries per row of a boolean (h, n) array (summing bytes is several times np.count_nonzero's speed)."""
+    return np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int32).astype(np.int64)
+
+
+def inlier_counts_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,
+                        bound: float) -> np.ndarray:
+    """How many squared_residuals_batch entries of each hypothesis fall below `bound`: shape (h,).
+
+    The same counts as comparing the planes themselves. For many yaws they come from one matrix
+    product; entries it puts within its error of the bound are settled on their hypothesis' exact row.
+    """
+    if rotation.shape[0] * a.shape[0] < PRODUCT_WORTH or not _yaw_only(rotation):
+        return _row_counts(squared_residuals_batch(rotation, translation, a, b) < bound)
+    approx, error = _expanded_squares(rotation, translation, a, b)
+    counts = _row_counts(approx < bound - error)
+    near = approx < bound + error
+    if np.count_nonzero(near) != counts.sum():
+        unsure = np.flatnonzero(_row_counts(near) != counts)
+        exact = squared_residuals_batch(rotation[unsure], translation[unsure], a, b)
+        counts[unsure] = _row_counts(exact < bound)
+    return counts

@@ -1,6 +1,7 @@
 """RANSAC around the closed-form fits: minimal samples from a seeded generator, then refits on inliers."""
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -10,8 +11,9 @@ import numpy as np
 from drone_agent.mapping.alignment import (
     Model,
     fit_batch,
-    residuals_batch,
+    inlier_counts_batch,
     spread_batch,
+    squared_residuals_batch,
 )
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.transform import RigidTransform
@@ -48,21 +50,48 @@ def _rejected(reason: str, candidates: int, inliers: int = 0, rms: float = math.
     return AlignmentResult(False, reason, candidates, inliers, rms, None, kept, alarms)
 
 
+@functools.lru_cache(maxsize=8)
+def _log_factorials(size: int) -> np.ndarray:
+    """log(k!) for k < size, each from math.lgamma: a read-only table shared by every test of that size."""
+    table = np.array([math.lgamma(k + 1) for k in range(size)])
+    table.setflags(write=False)
+    return table
+
+
 def false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> float:
     """Expected number of minimal samples whose fit chance alone would give `inliers` supporters.
 
     Number of samples C(n, m) times the binomial tail P[Bin(n - m, chance) >= inliers - m], where
-    `chance` is the probability that an unrelated match falls within the inlier threshold.
+    `chance` is the probability that an unrelated match falls within the inlier threshold. The log
+    terms are one array expression over a table of log-factorials; exp and the sum stay scalar, as
+    numpy's SIMD exp differs from math.exp in the last bit.
     """
     trials, needed = candidates - sample, inliers - sample
     if needed <= 0 or chance >= 1.0:
         return float(math.comb(candidates, sample))
     log_p, log_q = math.log(chance), math.log1p(-chance)
-    terms = [math.lgamma(trials + 1) - math.lgamma(i + 1) - math.lgamma(trials - i + 1) + i * log_p
-             + (trials - i) * log_q for i in range(needed, min(trials, needed + 400) + 1)]
+    log_factorial = _log_factorials(max(256, 1 << trials.bit_length()))
+    successes = np.arange(needed, min(trials, needed + 400) + 1)
+    terms = (log_factorial[trials] - log_factorial[successes] - log_factorial[trials - successes]
+             + successes * log_p + (trials - successes) * log_q).tolist()
     peak = max(terms)
-    log_tail = peak + math.log(sum(math.exp(t - peak) for t in terms))
+    log_tail = peak + math.log(sum([math.exp(t - peak) for t in terms]))
     return math.comb(candidates, sample) * math.exp(log_tail)
+
+
+@functools.lru_cache(maxsize=16)
+def squared_bound(threshold: float) -> float:
+    """The least square whose root reaches `threshold`, so d < threshold exactly when d² < it.
+
+    Correctly rounded sqrt is monotonic, so squared residuals can be counted against this bound
+    without their roots and without changing one decision.
+    """
+    bound = threshold * threshold
+    while math.sqrt(bound) < threshold:
+        bound = math.nextafter(bound, math.inf)
+    while math.sqrt(math.nextafter(bound, 0.0)) >= threshold:
+        bound = math.nextafter(bound, 0.0)
+    return bound
 
 
 def yaw_sigma_deg(rms_m: float, spread_m: float, support: int) -> float:
@@ -87,11 +116,21 @@ def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
     disc = math.pi * threshold ** 2
     uniform = min(1.0, disc / max(float(extent[0] * extent[1]), disc))
     distinct = _distinct_rows(points_b[:, :2])
-    if distinct.shape[0] < 2:
+    count = distinct.shape[0]
+    if count < 2:
         return uniform
-    gaps = np.sqrt(np.sum((distinct[:, None, :] - distinct[None, :, :]) ** 2, axis=-1))
-    close = (np.count_nonzero(gaps < threshold) - distinct.shape[0]) / (distinct.shape[0] * (distinct.shape[0] - 1))
-    return max(uniform, float(close))
+    close_pairs = np.count_nonzero(_squared_gaps(distinct) < squared_bound(threshold)) - count
+    return max(uniform, close_pairs / (count * (count - 1)))
+
+
+def _squared_gaps(points: np.ndarray) -> np.ndarray:
+    """Squared horizontal distances between all rows of (n, 2) points, float64: (n, n)."""
+    north = np.subtract.outer(points[:, 0], points[:, 0])
+    east = np.subtract.outer(points[:, 1], points[:, 1])
+    north *= north
+    east *= east
+    north += east
+    return north
 
 
 def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) -> np.ndarray:
@@ -102,10 +141,18 @@ def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) 
 
 
 def _pairwise_distances(points: np.ndarray) -> np.ndarray:
-    """Horizontal distances between all rows, float32 (they only feed comparisons), one axis at a time."""
-    north = points[:, 0].astype(np.float32)
-    east = points[:, 1].astype(np.float32)
-    return np.asarray(np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east)))
+    """Horizontal distances between all rows, float32 (they only feed comparisons).
+
+    float32 differences, squared and summed in float64 (exactly), one root rounded to float32: what
+    glibc's hypotf computes, but vectorised and from basic IEEE operations only.
+    """
+    north32, east32 = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+    north = np.subtract.outer(north32, north32).astype(np.float64)
+    east = np.subtract.outer(east32, east32).astype(np.float64)
+    north *= north
+    east *= east
+    north += east
+    return np.sqrt(north).astype(np.float32)
 
 
 def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.ndarray | None:
@@ -121,10 +168,14 @@ def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.n
         return None
     dist_a -= dist_b
     consistent = spread & (np.abs(dist_a) <= 2.0 * params.inlier_threshold_m)
-    degree = consistent.sum(axis=1)
-    first, second = np.nonzero(np.triu(consistent, k=1))
+    first, second = np.divmod(np.flatnonzero(consistent), a.shape[0])
+    degree = np.bincount(first, minlength=a.shape[0])
+    upper = first < second
+    first, second = first[upper], second[upper]
     low, high = np.minimum(degree[first], degree[second]), np.maximum(degree[first], degree[second])
-    order = np.lexsort((second, first, -high, -low))[: params.iterations]
+    # pairs come in (first, second) order: a stable sort on (low, high), both descending, breaks ties
+    # in that order, as sorting on all four keys would
+    order = np.argsort(-(low * a.shape[0] + high), kind="stable")[: params.iterations]
     return np.column_stack([first[order], second[order]]).astype(np.int64)
 
 
@@ -142,6 +193,18 @@ def _distinct_count(points: np.ndarray) -> int:
     return int(_distinct_rows(points).shape[0])
 
 
+def _best_hypothesis(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,
+                     bound: float, threshold: float) -> np.ndarray:
+    """The inlier mask of the hypothesis with most inliers, ties to the least truncated cost
+    sum(min(d, threshold)), then to the first: exact rows are only computed for those tied on count.
+    """
+    counts = inlier_counts_batch(rotation, translation, a, b, bound)
+    tied = np.flatnonzero(counts == counts.max())
+    squared = squared_residuals_batch(rotation[tied], translation[tied], a, b)
+    cost = np.sum(np.minimum(np.sqrt(squared), threshold), axis=1)
+    return np.asarray(squared[np.argmin(cost)] < bound)
+
+
 def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingParams,
                  rng: np.random.Generator) -> AlignmentResult:
     """Estimate B = R·A + T from putative matches (rows of a and b), most of which may be wrong."""
@@ -153,6 +216,9 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     model, threshold = params.model, params.inlier_threshold_m
     if n < max(params.min_inliers, model.minimal_sample):
         return _rejected(TOO_FEW_CANDIDATES, n)
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("matched points must be finite")
+    bound = squared_bound(threshold)
     if model is Model.YAW4:
         verified = _verified_pairs(a, b, params)
         if verified is None:
@@ -168,33 +234,29 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     if not np.any(usable):
         return _rejected(DEGENERATE, n)
     rotation, translation = fit_batch(model, sample_a[usable], sample_b[usable])
-    residuals = residuals_batch(rotation, translation, a, b)
-    counts = np.sum(residuals < threshold, axis=1)
-    cost = np.sum(np.minimum(residuals, threshold), axis=1)
-    best = int(np.lexsort((cost, -counts))[0])
-    inliers = residuals[best] < threshold
+    inliers = _best_hypothesis(rotation, translation, a, b, bound, threshold)
     if np.count_nonzero(inliers) < model.minimal_sample:
         return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
     for _ in range(params.refinements):
         rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-        refit = residuals_batch(rotation, translation, a, b)[0] < threshold
+        refit = squared_residuals_batch(rotation, translation, a, b)[0] < bound
         if np.array_equal(refit, inliers) or np.count_nonzero(refit) < model.minimal_sample:
             break
         inliers = refit
     rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-    distances = residuals_batch(rotation, translation, a, b)[0]
+    distances = np.sqrt(squared_residuals_batch(rotation, translation, a, b)[0])
     inliers = distances < threshold
     support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
     rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else math.nan
     alarms = false_alarms(n, support, model.minimal_sample, _chance_of_inlier(b, threshold))
     if support < params.min_inliers:
         return _rejected(TOO_FEW_INLIERS, n, support, rms, alarms, inliers)
-    if (spread_batch(model, a[inliers][None])[0] < params.min_spread_m
-            or spread_batch(model, b[inliers][None])[0] < params.min_spread_m):
+    spread_b = float(spread_batch(model, b[inliers][None])[0])
+    if spread_batch(model, a[inliers][None])[0] < params.min_spread_m or spread_b < params.min_spread_m:
         return _rejected(DEGENERATE, n, support, rms, alarms, inliers)
     if alarms > params.max_false_alarms:
         return _rejected(NOT_SIGNIFICANT, n, support, rms, alarms, inliers)
-    if yaw_sigma_deg(rms, spread_batch(model, b[inliers][None])[0], support) > params.max_yaw_sigma_deg:
+    if yaw_sigma_deg(rms, spread_b, support) > params.max_yaw_sigma_deg:
         return _rejected(ILL_CONDITIONED, n, support, rms, alarms, inliers)
     transform = RigidTransform(rotation[0], translation[0])
     return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers, alarms)
