@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -77,6 +78,15 @@ def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
     partition.write_text("[faults.partition]\nat_s = 10\nheal_s = 20\n")
     with pytest.raises(ScenarioError, match="routers"):
         load_scenario(partition)
+
+
+def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as squatter:
+        squatter.bind(("127.0.0.1", 18811))  # d001's Zenoh listener with base_port 18800
+        squatter.listen()
+        code, report, output = run_sim(tmp_path, "agents = 2\nduration_s = 10\nbase_port = 18800\n", timeout_s=120)
+    assert code == 2 and report == {}
+    assert "ports in use on 127.0.0.1: tcp 18811" in output and "base_port" in output
 
 
 def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:

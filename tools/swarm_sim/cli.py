@@ -13,6 +13,7 @@ import json
 import os
 import secrets
 import signal
+import socket
 import sys
 import time
 from contextlib import ExitStack
@@ -76,6 +77,25 @@ def plan_run(scenario: Scenario, out: Path) -> RunFile:
     return run
 
 
+def busy_ports(run: RunFile, scenario: Scenario) -> list[str]:
+    """The run's ports already taken on 127.0.0.1 (another run, or anything else listening)."""
+    tcp = {scenario.base_port + k for k in (1, 2, 3)}
+    for node in run.nodes.values():
+        tcp.update(int(endpoint.rsplit(":", 1)[1]) for endpoint in node.listen)
+    taken = [f"tcp {port}" for port in sorted(tcp) if not _free(port, socket.SOCK_STREAM)]
+    return taken + [f"udp {node.mavlink_port}" for node in run.nodes.values()
+                    if not _free(node.mavlink_port, socket.SOCK_DGRAM)]
+
+
+def _free(port: int, kind: socket.SocketKind) -> bool:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def stop_drones(drones: list[DroneProcess], timeout_s: float = 20.0) -> None:
     """SIGTERM every drone at once, then wait for all (SIGKILL after `timeout_s`); a second Ctrl-C
     meanwhile must not orphan them. One by one, 50 busy drones took minutes to stop."""
@@ -122,6 +142,11 @@ def progress_line(elapsed: float, statuses: dict[str, models.Status], honest: se
 def run_sim(scenario: Scenario, out: Path) -> int:
     """Plan, fly, watch, report. Returns the exit status."""
     run = plan_run(scenario, out)
+    taken = busy_ports(run, scenario)
+    if taken:
+        print(f"swarm-sim: ports in use on 127.0.0.1: {', '.join(taken[:6])}{' ...' if len(taken) > 6 else ''}; "
+              f"is another run going? Set base_port in a scenario file.", file=sys.stderr)
+        return 2
     plans = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)
     drones = {name: DroneProcess(name, out, "tools.swarm_sim.flooder" if node.role == "flood" else
                                  "tools.swarm_sim.drone") for name, node in run.nodes.items()}
@@ -169,6 +194,12 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                     cells.relay.cut() if cut else cells.relay.heal()
             for drone in drones.values():
                 drone.sample()
+            dead = {name: drones[name].died for name in honest if drones[name].died is not None}
+            if dead:
+                for name, code in sorted(dead.items()):
+                    print(f"t={elapsed:5.0f}s  {name} exited by itself with code {code}: see "
+                          f"{run.agent_dir(name) / 'agent.log'}", flush=True)
+                break
             statuses = observer.statuses()
             for name, status in statuses.items():
                 if name in tracks and status.position is not None:

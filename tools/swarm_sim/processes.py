@@ -39,6 +39,11 @@ class DroneProcess:
     def alive(self) -> bool:
         return self.process is not None and self.process.poll() is None
 
+    @property
+    def died(self) -> int | None:
+        """The exit code of a process that ended by itself (not stopped or killed by us), else None."""
+        return self.process.poll() if self.process is not None else None
+
     def sample(self) -> None:
         """Fold the current peak RSS into the record (VmHWM: the process's own high-water mark)."""
         if self.alive and self.process is not None:
