@@ -12,8 +12,12 @@ from drone_agent.mapping.ransac import (
     DEGENERATE,
     NOT_SIGNIFICANT,
     TOO_FEW_CANDIDATES,
+    _chance_of_inlier,
+    _pairwise_distances,
+    _verified_pairs,
     false_alarms,
     robust_align,
+    squared_bound,
 )
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
@@ -210,3 +214,81 @@ def test_matches_bunched_in_a_corner_pin_no_heading_and_are_refused() -> None:
         result = robust_align(a, b, params, np.random.default_rng(0))
         assert result.accepted is accepted
         assert result.reason == ("accepted" if accepted else "ill_conditioned")
+
+
+def term_by_term_false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> float:
+    """The a contrario count as first written: one math.lgamma per term, summed in order."""
+    trials, needed = candidates - sample, inliers - sample
+    if needed <= 0 or chance >= 1.0:
+        return float(math.comb(candidates, sample))
+    log_p, log_q = math.log(chance), math.log1p(-chance)
+    terms = [math.lgamma(trials + 1) - math.lgamma(i + 1) - math.lgamma(trials - i + 1) + i * log_p
+             + (trials - i) * log_q for i in range(needed, min(trials, needed + 400) + 1)]
+    peak = max(terms)
+    return math.comb(candidates, sample) * math.exp(peak + math.log(sum(math.exp(t - peak) for t in terms)))
+
+
+def test_false_alarms_from_the_table_equal_the_term_by_term_sum_exactly() -> None:
+    for candidates in (4, 50, 121, 255, 256, 257, 900, 3000):
+        for inliers in sorted({min(k, candidates) for k in (2, 3, 4, 7, candidates // 3, candidates)}):
+            for chance in (1e-6, 0.003, 0.05, 0.4, 0.999):
+                for sample in (2, 3):
+                    expected = term_by_term_false_alarms(candidates, inliers, sample, chance)
+                    assert false_alarms(candidates, inliers, sample, chance) == expected
+
+
+@pytest.mark.parametrize("threshold", [8.0, 0.1, 1.5, 3.3, 10.0, 1e-3, 7.123456789])
+def test_squared_bound_splits_squares_exactly_where_their_roots_reach_the_threshold(threshold: float) -> None:
+    bound = squared_bound(threshold)
+    assert math.sqrt(bound) >= threshold > math.sqrt(math.nextafter(bound, 0.0))
+    near = threshold ** 2 * (1.0 + np.linspace(-1e-14, 1e-14, 2001))
+    assert np.array_equal(np.sqrt(near) < threshold, near < bound)
+
+
+def test_pairwise_distances_are_float32_hypot_bit_for_bit() -> None:
+    """The previous decisions were taken on np.hypot of float32 differences (glibc's hypotf)."""
+    rng = np.random.default_rng(40)
+    for scale in (1.0, 300.0, 5e4, 1e7):
+        points = rng.normal(size=(150, 3)) * scale
+        north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+        expected = np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east))
+        assert np.array_equal(_pairwise_distances(points), expected)
+
+
+def test_verified_pairs_come_best_connected_first_in_index_order_within_ties() -> None:
+    rng = np.random.default_rng(41)
+    truth = random_pose(rng, 300.0)
+    a, b, _ = correspondences(rng, truth, count=120, noise_m=1.0)
+    params = MappingParams(iterations=150)
+    found = _verified_pairs(a, b, params)
+    assert found is not None and found.shape == (150, 2)
+    distances_a, distances_b = _pairwise_distances(a), _pairwise_distances(b)
+    consistent = ((np.minimum(distances_a, distances_b) >= 2.0 * params.min_spread_m)
+                  & (np.abs(distances_a - distances_b) <= 2.0 * params.inlier_threshold_m))
+    degree = consistent.sum(axis=1)
+    first, second = np.nonzero(np.triu(consistent, k=1))
+    low, high = np.minimum(degree[first], degree[second]), np.maximum(degree[first], degree[second])
+    order = np.lexsort((second, first, -high, -low))[: params.iterations]
+    assert np.array_equal(found, np.column_stack([first[order], second[order]]))
+
+
+def test_chance_of_inlier_counts_close_distinct_pairs_as_their_roots_do() -> None:
+    rng = np.random.default_rng(42)
+    points = flight_lines(rng, 200, 3, 20.0)
+    points[:30] = points[30:60]  # landmarks matched twice count once
+    distinct = np.unique(points[:, :2], axis=0)
+    gaps = np.sqrt(np.sum((distinct[:, None, :] - distinct[None, :, :]) ** 2, axis=-1))
+    for threshold in (2.0, 8.0, 25.0):
+        close = (np.count_nonzero(gaps < threshold) - len(distinct)) / (len(distinct) * (len(distinct) - 1))
+        extent = np.ptp(points[:, :2], axis=0)
+        uniform = min(1.0, math.pi * threshold ** 2 / max(float(extent[0] * extent[1]), math.pi * threshold ** 2))
+        assert _chance_of_inlier(points, threshold) == max(uniform, close)
+
+
+def test_non_finite_matches_are_our_misuse() -> None:
+    a = np.random.default_rng(43).uniform(0, 100, (10, 3))
+    for bad in (math.nan, math.inf):
+        b = a.copy()
+        b[3, 1] = bad
+        with pytest.raises(ValueError, match="finite"):
+            robust_align(a, b, MappingParams(), np.random.default_rng(0))

@@ -22,30 +22,30 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import itertools  # noqa: E402
-import math  # noqa: E402
-import pickle  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
+import argparse
+import itertools
+import math
+import pickle
+import statistics
+import time
+from collections.abc import Callable
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from drone_agent.mapping.alignment import Model, fit_rigid_batch  # noqa: E402
-from drone_agent.mapping.correlation import correlations  # noqa: E402
-from drone_agent.mapping.global_map import (  # noqa: E402
+from drone_agent.mapping.alignment import Model, fit_rigid_batch
+from drone_agent.mapping.correlation import correlations
+from drone_agent.mapping.global_map import (
     GlobalMapBuilder,
     OriginSet,
     align_pair,
     build_global_map,
     pair_seed,
 )
-from drone_agent.mapping.landmark import MapLandmark  # noqa: E402
-from drone_agent.mapping.matching import HeldDescriptors, candidates_from_scores  # noqa: E402
-from drone_agent.mapping.params import MappingParams  # noqa: E402
-from drone_agent.mapping.ransac import (  # noqa: E402
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.matching import HeldDescriptors, candidates_from_scores
+from drone_agent.mapping.params import MappingParams
+from drone_agent.mapping.ransac import (
     ACCEPTED,
     DEGENERATE,
     ILL_CONDITIONED,
@@ -56,11 +56,16 @@ from drone_agent.mapping.ransac import (  # noqa: E402
     robust_align,
     yaw_sigma_deg,
 )
-from drone_agent.mapping.transform import RigidTransform  # noqa: E402
-from drone_agent.runtime.config import MappingSection  # noqa: E402
-from drone_agent.runtime.map_service import mapping_params  # noqa: E402
-from drone_agent.mapping.synthetic import observe, random_histograms, random_pose, random_world  # noqa: E402
-from drone_agent.perception.descriptor import normalised  # noqa: E402
+from drone_agent.mapping.synthetic import (
+    observe,
+    random_histograms,
+    random_pose,
+    random_world,
+)
+from drone_agent.mapping.transform import RigidTransform
+from drone_agent.perception.descriptor import normalised
+from drone_agent.runtime.config import MappingSection
+from drone_agent.runtime.map_service import mapping_params
 
 MATCH_RATIO_TARGET = 50.0
 PER_ORIGIN = 100

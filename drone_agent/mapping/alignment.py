@@ -9,7 +9,6 @@ from enum import Enum
 
 import numpy as np
 
-
 PRODUCT_WORTH = 8192  # hypotheses x matches from which one matrix product beats the planes (measured)
 
 
@@ -41,7 +40,31 @@ def fit_yaw_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     b_north, b_east = b[..., 0] - mean_b[..., 0, None], b[..., 1] - mean_b[..., 1, None]
     cross = np.sum(a_north * b_east - a_east * b_north, axis=-1)
     dot = np.sum(a_north * b_north + a_east * b_east, axis=-1)
-    yaw = np.arctan2(cross, dot)
+    return _yaw_transforms(np.arctan2(cross, dot), mean_a, mean_b)
+
+
+def fit_yaw_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """fit_yaw_batch and the spread_batch of both sides for stacks (h, 2, 3) of two matches each.
+
+    The same operations on (h,) columns instead of (h, 2) planes, hence the same bits (a sum of two
+    is one addition however it is ordered), for a fraction of the calls. Returns R, T, spread a, b.
+    """
+    a0, a1, b0, b1 = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    mean_a, mean_b = (a0 + a1) / 2, (b0 + b1) / 2
+    a0_north, a0_east = a0[:, 0] - mean_a[:, 0], a0[:, 1] - mean_a[:, 1]
+    a1_north, a1_east = a1[:, 0] - mean_a[:, 0], a1[:, 1] - mean_a[:, 1]
+    b0_north, b0_east = b0[:, 0] - mean_b[:, 0], b0[:, 1] - mean_b[:, 1]
+    b1_north, b1_east = b1[:, 0] - mean_b[:, 0], b1[:, 1] - mean_b[:, 1]
+    cross = (a0_north * b0_east - a0_east * b0_north) + (a1_north * b1_east - a1_east * b1_north)
+    dot = (a0_north * b0_north + a0_east * b0_east) + (a1_north * b1_north + a1_east * b1_east)
+    spread_a = np.sqrt(((a0_north * a0_north + a0_east * a0_east) + (a1_north * a1_north + a1_east * a1_east)) / 2)
+    spread_b = np.sqrt(((b0_north * b0_north + b0_east * b0_east) + (b1_north * b1_north + b1_east * b1_east)) / 2)
+    rotation, translation = _yaw_transforms(np.arctan2(cross, dot), mean_a, mean_b)
+    return rotation, translation, spread_a, spread_b
+
+
+def _yaw_transforms(yaw: np.ndarray, mean_a: np.ndarray, mean_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations by `yaw` about z, and the translations taking the centroids of a onto those of b."""
     c, s = np.cos(yaw), np.sin(yaw)
     rotation = np.zeros(yaw.shape + (3, 3))
     rotation[..., 0, 0], rotation[..., 0, 1] = c, -s
@@ -101,14 +124,15 @@ def _yaw_only(rotation: np.ndarray) -> bool:
                 and (flat[:, 4] == flat[:, 0]).all() and (flat[:, 1] == -flat[:, 3]).all())
 
 
-def squared_residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
-                            b: np.ndarray) -> np.ndarray:
+def squared_residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,
+                            yaw_only: bool | None = None) -> np.ndarray:
     """Squared distances |R·a + T - b|² for h hypotheses against n finite matches: shape (h, n).
 
     Axis by axis on (h, n) planes, in place (a batched (n, 3) @ (3, 3) product costs far more). For a
     stack of yaws the z row and column are skipped: adding 0·a or multiplying by 1 changes no bit.
+    `yaw_only` says whether R is a stack of yaws (as fit_yaw_batch returns); None checks.
     """
-    yaw_only = _yaw_only(rotation)
+    yaw_only = _yaw_only(rotation) if yaw_only is None else yaw_only
     total = np.zeros((rotation.shape[0], a.shape[0]))
     axis, product = np.empty_like(total), np.empty_like(total)
     for i in range(3):
@@ -142,27 +166,26 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
     expansion, the centring and the plane computation within ~3000·u·P² of the true residual; the
     bound returned, 1e-11·(S² + P²), is over 25 times both.
     """
-    mean_a, mean_b = a.mean(axis=0), b.mean(axis=0)
+    mean_a, mean_b = _mean(a), _mean(b)
     p, q = a - mean_a, b - mean_b
     c, s = rotation[:, 0, 0], rotation[:, 1, 0]
     shift_x = (c * mean_a[0] - s * mean_a[1]) + translation[:, 0] - mean_b[0]
     shift_y = (s * mean_a[0] + c * mean_a[1]) + translation[:, 1] - mean_b[1]
     shift_z = mean_a[2] + translation[:, 2] - mean_b[2]
-    coefficients = np.column_stack([
+    coefficients = np.stack([
         shift_x * shift_x + shift_y * shift_y + shift_z * shift_z, 2.0 * (c * shift_x + s * shift_y),
         2.0 * (c * shift_y - s * shift_x), -2.0 * shift_x, -2.0 * shift_y, 2.0 * shift_z, -2.0 * c, -2.0 * s,
-        np.ones_like(c)])
-    depth = p[:, 2] - q[:, 2]
-    features = np.column_stack([
-        np.ones_like(depth), p[:, 0], p[:, 1], q[:, 0], q[:, 1], depth,
-        p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1], p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0],
-        p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1] + q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + depth * depth])
-    centred = max(float(np.max(np.abs(p))), float(np.max(np.abs(q))))
-    shift = max(float(np.max(np.abs(shift_x))), float(np.max(np.abs(shift_y))), float(np.max(np.abs(shift_z))))
-    plain = max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), float(np.max(np.abs(translation))))
-    defect = float(np.max(np.abs(c * c + s * s - 1.0)))
+        np.ones_like(c)], axis=1)
+    p_x, p_y, q_x, q_y, depth = p[:, 0], p[:, 1], q[:, 0], q[:, 1], p[:, 2] - q[:, 2]
+    features = np.stack([
+        np.ones_like(depth), p_x, p_y, q_x, q_y, depth, p_x * q_x + p_y * q_y, p_x * q_y - p_y * q_x,
+        p_x * p_x + p_y * p_y + q_x * q_x + q_y * q_y + depth * depth])
+    centred = max(float(np.abs(p).max()), float(np.abs(q).max()))
+    shift = float(np.abs(coefficients[:, 3:6]).max()) / 2.0
+    plain = max(float(np.abs(a).max()), float(np.abs(b).max()), float(np.abs(translation).max()))
+    defect = float(np.abs(c * c + s * s - 1.0).max())
     error = 1e-11 * ((centred + shift + 1.0) ** 2 + (plain + 1.0) ** 2) + 2.0 * defect * centred ** 2
-    return coefficients @ features.T, error
+    return coefficients @ features, error
 
 
 def _row_counts(mask: np.ndarray) -> np.ndarray:
@@ -171,19 +194,20 @@ def _row_counts(mask: np.ndarray) -> np.ndarray:
 
 
 def inlier_counts_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,
-                        bound: float) -> np.ndarray:
+                        bound: float, yaw_only: bool | None = None) -> np.ndarray:
     """How many squared_residuals_batch entries of each hypothesis fall below `bound`: shape (h,).
 
     The same counts as comparing the planes themselves. For many yaws they come from one matrix
     product; entries it puts within its error of the bound are settled on their hypothesis' exact row.
     """
-    if rotation.shape[0] * a.shape[0] < PRODUCT_WORTH or not _yaw_only(rotation):
-        return _row_counts(squared_residuals_batch(rotation, translation, a, b) < bound)
+    yaw_only = _yaw_only(rotation) if yaw_only is None else yaw_only
+    if rotation.shape[0] * a.shape[0] < PRODUCT_WORTH or not yaw_only:
+        return _row_counts(squared_residuals_batch(rotation, translation, a, b, yaw_only) < bound)
     approx, error = _expanded_squares(rotation, translation, a, b)
     counts = _row_counts(approx < bound - error)
     near = approx < bound + error
     if np.count_nonzero(near) != counts.sum():
         unsure = np.flatnonzero(_row_counts(near) != counts)
-        exact = squared_residuals_batch(rotation[unsure], translation[unsure], a, b)
+        exact = squared_residuals_batch(rotation[unsure], translation[unsure], a, b, yaw_only)
         counts[unsure] = _row_counts(exact < bound)
     return counts

@@ -11,6 +11,7 @@ import numpy as np
 from drone_agent.mapping.alignment import (
     Model,
     fit_batch,
+    fit_yaw_pairs,
     inlier_counts_batch,
     spread_batch,
     squared_residuals_batch,
@@ -146,13 +147,11 @@ def _pairwise_distances(points: np.ndarray) -> np.ndarray:
     float32 differences, squared and summed in float64 (exactly), one root rounded to float32: what
     glibc's hypotf computes, but vectorised and from basic IEEE operations only.
     """
-    north32, east32 = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
-    north = np.subtract.outer(north32, north32).astype(np.float64)
-    east = np.subtract.outer(east32, east32).astype(np.float64)
-    north *= north
-    east *= east
-    north += east
-    return np.sqrt(north).astype(np.float32)
+    north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+    north_gaps, east_gaps = np.subtract.outer(north, north), np.subtract.outer(east, east)
+    squares = np.multiply(north_gaps, north_gaps, dtype=np.float64)
+    squares += np.multiply(east_gaps, east_gaps, dtype=np.float64)
+    return np.sqrt(squares, out=squares).astype(np.float32)
 
 
 def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.ndarray | None:
@@ -194,15 +193,26 @@ def _distinct_count(points: np.ndarray) -> int:
 
 
 def _best_hypothesis(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,
-                     bound: float, threshold: float) -> np.ndarray:
+                     bound: float, threshold: float, yaw_only: bool) -> np.ndarray:
     """The inlier mask of the hypothesis with most inliers, ties to the least truncated cost
     sum(min(d, threshold)), then to the first: exact rows are only computed for those tied on count.
     """
-    counts = inlier_counts_batch(rotation, translation, a, b, bound)
+    counts = inlier_counts_batch(rotation, translation, a, b, bound, yaw_only)
     tied = np.flatnonzero(counts == counts.max())
-    squared = squared_residuals_batch(rotation[tied], translation[tied], a, b)
+    squared = squared_residuals_batch(rotation[tied], translation[tied], a, b, yaw_only)
     cost = np.sum(np.minimum(np.sqrt(squared), threshold), axis=1)
     return np.asarray(squared[np.argmin(cost)] < bound)
+
+
+def _hypotheses(model: Model, sample_a: np.ndarray, sample_b: np.ndarray,
+                min_spread: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each minimal sample's fit (R, T) and whether both its sides spread at least `min_spread`."""
+    if model is Model.YAW4:
+        rotation, translation, spread_a, spread_b = fit_yaw_pairs(sample_a, sample_b)
+        return rotation, translation, (spread_a >= min_spread) & (spread_b >= min_spread)
+    usable = (spread_batch(model, sample_a) >= min_spread) & (spread_batch(model, sample_b) >= min_spread)
+    rotation, translation = fit_batch(model, sample_a, sample_b)
+    return rotation, translation, usable
 
 
 def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingParams,
@@ -228,23 +238,21 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
         samples = verified
     else:
         samples = _draw_samples(n, model.minimal_sample, params.iterations, rng)
-    sample_a, sample_b = a[samples], b[samples]
-    usable = ((spread_batch(model, sample_a) >= params.min_spread_m)
-              & (spread_batch(model, sample_b) >= params.min_spread_m))
+    rotation, translation, usable = _hypotheses(model, a[samples], b[samples], params.min_spread_m)
     if not np.any(usable):
         return _rejected(DEGENERATE, n)
-    rotation, translation = fit_batch(model, sample_a[usable], sample_b[usable])
-    inliers = _best_hypothesis(rotation, translation, a, b, bound, threshold)
+    yaw_only = model is Model.YAW4  # fit_yaw_batch's rotations are yaws by construction
+    inliers = _best_hypothesis(rotation[usable], translation[usable], a, b, bound, threshold, yaw_only)
     if np.count_nonzero(inliers) < model.minimal_sample:
         return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
     for _ in range(params.refinements):
         rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-        refit = squared_residuals_batch(rotation, translation, a, b)[0] < bound
+        refit = squared_residuals_batch(rotation, translation, a, b, yaw_only)[0] < bound
         if np.array_equal(refit, inliers) or np.count_nonzero(refit) < model.minimal_sample:
             break
         inliers = refit
     rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-    distances = np.sqrt(squared_residuals_batch(rotation, translation, a, b)[0])
+    distances = np.sqrt(squared_residuals_batch(rotation, translation, a, b, yaw_only)[0])
     inliers = distances < threshold
     support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
     rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else math.nan
