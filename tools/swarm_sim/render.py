@@ -84,15 +84,21 @@ def render(world: np.ndarray, info: WorldInfo, camera: Camera, position_ned: np.
     corners = np.array([[0, 0], [camera.width - 1, 0], [camera.width - 1, camera.height - 1],
                         [0, camera.height - 1]], dtype=np.float64)
     footprint = info.world_to_pixel(pixel_to_ground(camera, position_ned, roll, pitch, yaw, corners))
-    c0 = max(0, int(math.floor(footprint[:, 0].min())) - WINDOW_PAD_PX)
-    r0 = max(0, int(math.floor(footprint[:, 1].min())) - WINDOW_PAD_PX)
-    c1 = min(info.width_px, int(math.ceil(footprint[:, 0].max())) + WINDOW_PAD_PX + 1)
-    r1 = min(info.height_px, int(math.ceil(footprint[:, 1].max())) + WINDOW_PAD_PX + 1)
+    wanted = (int(math.floor(footprint[:, 0].min())) - WINDOW_PAD_PX,
+              int(math.floor(footprint[:, 1].min())) - WINDOW_PAD_PX,
+              int(math.ceil(footprint[:, 0].max())) + WINDOW_PAD_PX + 1,
+              int(math.ceil(footprint[:, 1].max())) + WINDOW_PAD_PX + 1)
+    c0, r0 = max(0, wanted[0]), max(0, wanted[1])
+    c1, r1 = min(info.width_px, wanted[2]), min(info.height_px, wanted[3])
     if c1 <= c0 or r1 <= r0:
         return np.full((camera.height, camera.width, 3), OUTSIDE_COLOUR, np.uint8)
-    window = np.ascontiguousarray(world[r0:r1, c0:c1])
     window_to_ground = np.linalg.inv(info.ground_to_pixel_matrix()) @ np.array(
         [[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]])
-    return cv2.warpPerspective(window, h_ground @ window_to_ground, (camera.width, camera.height),
-                               flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+    # Warped straight from the memmap's view. A window the world did not clip holds every pixel the
+    # interpolation reads (the pad), so replicating its border changes nothing and is faster than the
+    # constant soil colour, which only ground beyond the world needs.
+    inside = (c0, r0, c1, r1) == wanted
+    return cv2.warpPerspective(world[r0:r1, c0:c1], h_ground @ window_to_ground, (camera.width, camera.height),
+                               flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE if inside else cv2.BORDER_CONSTANT,
                                borderValue=OUTSIDE_COLOUR)
