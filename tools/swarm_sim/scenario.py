@@ -57,7 +57,9 @@ class Scenario(_Strict):
     width: Annotated[int, Field(ge=64, le=1920)] = 640
     height: Annotated[int, Field(ge=48, le=1080)] = 480
     hfov_deg: Annotated[float, Field(gt=10, lt=150)] = 70.0
-    telemetry_hz: Annotated[float, Field(gt=0, le=100)] = 20.0
+    # 10 Hz: poses are interpolated along smooth routes (worst error 4.5 mm, yaw 0.007 deg at p99; 20 Hz gave
+    # the same 5-agent accuracy) and half the ticks halve the autopilot's, the reader's and the loop's wake-ups.
+    telemetry_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
     stagger_s: Annotated[float, Field(ge=0, le=10)] = 0.3  # between process starts
     timeout_s: Annotated[float, Field(gt=0)] = 240.0  # after the last flight ends, give up converging
     network: Literal["mesh", "routers"] = "mesh"
