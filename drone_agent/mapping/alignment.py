@@ -38,8 +38,8 @@ def fit_yaw_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     mean_a, mean_b = _mean(a), _mean(b)
     a_north, a_east = a[..., 0] - mean_a[..., 0, None], a[..., 1] - mean_a[..., 1, None]
     b_north, b_east = b[..., 0] - mean_b[..., 0, None], b[..., 1] - mean_b[..., 1, None]
-    cross = np.sum(a_north * b_east - a_east * b_north, axis=-1)
-    dot = np.sum(a_north * b_north + a_east * b_east, axis=-1)
+    cross = np.add.reduce(a_north * b_east - a_east * b_north, axis=-1)
+    dot = np.add.reduce(a_north * b_north + a_east * b_east, axis=-1)
     return _yaw_transforms(np.arctan2(cross, dot), mean_a, mean_b)
 
 
@@ -162,7 +162,7 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
     |R·p + T' - q|² = |T'|² + 2(cu + sv)p_x + 2(cv - su)p_y - 2u q_x - 2v q_y + 2w d
                       - 2c(p_x q_x + p_y q_y) - 2s(p_x q_y - p_y q_x) + p_x² + p_y² + q_x² + q_y² + d²,
     up to (c² + s² - 1)(p_x² + p_y²), which is bounded. Rounding (u = 2^-53; S = the largest centred
-    value or |T'| plus 1; P = the largest |a|, |b| or |T| plus 1): the product is within ~200·u·S² of the
+    value or |T'| plus 1; P = a bound on |a|, |b| and |T| plus 1): the product is within ~200·u·S² of the
     expansion, the centring and the plane computation within ~3000·u·P² of the true residual; the
     bound returned, 1e-11·(S² + P²), is over 25 times both.
     """
@@ -182,7 +182,7 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
         p_x * p_x + p_y * p_y + q_x * q_x + q_y * q_y + depth * depth])
     centred = max(float(np.abs(p).max()), float(np.abs(q).max()))
     shift = float(np.abs(coefficients[:, 3:6]).max()) / 2.0
-    plain = max(float(np.abs(a).max()), float(np.abs(b).max()), float(np.abs(translation).max()))
+    plain = 3.0 * max(float(np.abs(mean_a).max()), float(np.abs(mean_b).max())) + centred + shift  # >= |a|, |b|, |T|
     defect = float(np.abs(c * c + s * s - 1.0).max())
     error = 1e-11 * ((centred + shift + 1.0) ** 2 + (plain + 1.0) ** 2) + 2.0 * defect * centred ** 2
     return coefficients @ features, error

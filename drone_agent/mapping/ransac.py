@@ -113,10 +113,11 @@ def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
     distinct matched points of b lie that close: landmarks bunch along flight lines, and a uniform
     model would call chance alignments along them significant.
     """
-    extent = np.ptp(points_b[:, :2], axis=0)
+    horizontal = points_b[:, :2]
+    extent = horizontal.max(axis=0) - horizontal.min(axis=0)
     disc = math.pi * threshold ** 2
     uniform = min(1.0, disc / max(float(extent[0] * extent[1]), disc))
-    distinct = _distinct_rows(points_b[:, :2])
+    distinct = _distinct_rows(horizontal)
     count = distinct.shape[0]
     if count < 2:
         return uniform
@@ -179,13 +180,13 @@ def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.n
 
 
 def _distinct_rows(points: np.ndarray) -> np.ndarray:
-    """The distinct rows of an (n, d) float array (bytewise: one landmark matched twice counts once)."""
+    """The distinct rows of an (n, d) float array, in no particular order (bytewise: one landmark
+    matched twice counts once)."""
     rows = np.ascontiguousarray(points)
     if rows.shape[0] == 0:
         return rows
     keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
-    _, first = np.unique(keys, return_index=True)
-    return rows[np.sort(first)]
+    return np.unique(keys).view(rows.dtype).reshape(-1, rows.shape[1])
 
 
 def _distinct_count(points: np.ndarray) -> int:
