@@ -1,9 +1,11 @@
 """Benchmark the simulated hardware: world generation, nadir rendering, true poses and a fake autopilot.
 
-Prints ms per rendered frame against a plain 640x480 BGR copy measured in the same run, the cost of one
-true pose (what each telemetry tick pays), and the anonymous memory before/after rendering from the
-memmap (it stays flat: the world is shared page cache, never copied), and one fake autopilot's CPU per
-second of streaming against the bare cost of packing and sending MAVLink.
+Prints ms per rendered frame against a plain 640x480 BGR copy measured in the same run, the whole
+simulated camera frame (true pose, render, exposure gain) and its share of a core at the scenario's
+frame rate, the cost of one true pose (what each telemetry tick pays), the anonymous memory
+before/after rendering from the memmap (it stays flat: the world is shared page cache, never copied),
+and one fake autopilot's CPU per second at the scenario's telemetry rate against the bare cost of
+packing and sending MAVLink.
     PYTHONPATH=. .venv/bin/python tools/bench_render.py --agents 50 --frames 300
 """
 from __future__ import annotations
@@ -20,11 +22,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tools.swarm_sim.autopilot import FakeAutopilot, TelemetryModel, mavutil
+from tools.swarm_sim.autopilot import FakeAutopilot, StreamRates, TelemetryModel, mavutil
+from tools.swarm_sim.camera import SimCamera
 from tools.swarm_sim.fleet import DronePlan, plan_fleet
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, render
-from tools.swarm_sim.routes import assign_routes
+from tools.swarm_sim.routes import Route, assign_routes
+from tools.swarm_sim.scenario import Scenario
 from tools.swarm_sim.world import open_world, world_info_for, write_world
 
 
@@ -47,7 +51,13 @@ def _per_call_ms(func: Callable[[int], object], repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
-def _autopilot_cpu(plan: DronePlan, seconds: float) -> tuple[float, int, float]:
+def _camera_frame_ms(world_path: Path, route: Route, camera: Camera, frames: int) -> float:
+    """Mean wall ms of the drone's whole camera frame: true pose, render and exposure gain."""
+    sim_camera = SimCamera(world_path, route, camera)
+    return _per_call_ms(lambda i: sim_camera.frame_at(i / 10.0), frames)
+
+
+def _autopilot_cpu(plan: DronePlan, seconds: float, hz: float) -> tuple[float, int, float]:
     """(CPU ms per streamed second, messages sent, CPU us per bare heartbeat_send) for one fake autopilot.
 
     It streams to a free loopback port nobody reads, the baseline is the bare MAVLink pack-and-send cost.
@@ -56,7 +66,7 @@ def _autopilot_cpu(plan: DronePlan, seconds: float) -> tuple[float, int, float]:
         probe.bind(("127.0.0.1", 0))
         port = int(probe.getsockname()[1])
     stop = threading.Event()
-    autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{port}", stop)
+    autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{port}", stop, rates=StreamRates(1.0, hz, hz, hz))
     cpu0 = time.process_time()
     autopilot.start()
     stop.wait(seconds)
@@ -97,16 +107,20 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
         render_ms = _per_call_ms(lambda i: render(world, info, camera, poses[i].position, poses[i].roll,
                                                   poses[i].pitch, poses[i].yaw), frames)
         anon_after = _anon_rss_mib()
+        frame_ms = _camera_frame_ms(path, route, camera, frames)
         pose_ms = _per_call_ms(lambda i: route.pose_at(i * 0.05), 2000)
         del world
     print(f"plain {width}x{height} copy: {copy_ms:.3f} ms/frame (baseline)")
     print(f"render {width}x{height} at {route.altitude_m:.0f} m: {render_ms:.2f} ms/frame "
           f"({render_ms / copy_ms:.1f}x the copy, {1e3 / render_ms:.0f} frames/s on one core)")
+    fps, hz = Scenario().fps, Scenario().telemetry_hz
+    print(f"camera frame (true pose + render + exposure): {frame_ms:.2f} ms = {frame_ms * fps / 10:.2f} % of a core "
+          f"at {fps:g} fps")
     print(f"true pose (route.pose_at): {pose_ms * 1e3:.0f} us/call")
     print(f"anonymous RSS before/after {frames} renders: {anon_before:.1f} / {anon_after:.1f} MiB")
-    cpu_ms, sent, bare_us = _autopilot_cpu(plan_fleet(agents, seed, 60.0)[0], seconds=3.0)
+    cpu_ms, sent, bare_us = _autopilot_cpu(plan_fleet(agents, seed, 60.0)[0], seconds=3.0, hz=hz)
     per_msg_us = cpu_ms * 3.0 * 1e3 / max(1, sent)
-    print(f"fake autopilot at default rates: {cpu_ms:.1f} ms CPU per second ({sent} messages in 3 s, "
+    print(f"fake autopilot at {hz:g} Hz: {cpu_ms:.1f} ms CPU per second ({sent} messages in 3 s, "
           f"{per_msg_us:.0f} us/message = {per_msg_us / bare_us:.1f}x a bare heartbeat_send of {bare_us:.0f} us)")
 
 

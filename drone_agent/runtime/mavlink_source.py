@@ -259,6 +259,11 @@ class MavlinkSource:
             self._thread.join(timeout)
 
     @property
+    def thread(self) -> threading.Thread:
+        """The reader thread (benchmarks read its CPU clock)."""
+        return self._thread
+
+    @property
     def finished(self) -> bool:
         """True once the thread has ended (log replayed, or stopped)."""
         return self._thread.ident is not None and not self._thread.is_alive()

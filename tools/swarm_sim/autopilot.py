@@ -233,7 +233,9 @@ class FakeAutopilot:
                 ticks.append((due, names, packets.take()))
             for due, names, datagram in ticks:
                 wait = due - self.clock()
-                if wait > 0 and self.stop.wait(wait):
+                if wait > 0:
+                    _pause(self.stop, wait)
+                if self.stop.is_set():
                     return
                 if -wait > min(periods[name] for name in names):
                     self.skipped.update(names)  # a stalled thread drops stale ticks rather than burst them
@@ -243,6 +245,15 @@ class FakeAutopilot:
 
 
 PREPARE_S = 1.0  # seconds of ticks built per batch
+SLEEP_MAX_S = 0.25  # longer pauses wait on the stop event, shorter ones sleep: ~50 us less CPU per wake-up
+
+
+def _pause(stop: threading.Event, seconds: float) -> None:
+    """Wait `seconds`; a stop request ends a long wait at once and a short one at its end."""
+    if seconds > SLEEP_MAX_S:
+        stop.wait(seconds)
+    else:
+        time.sleep(seconds)
 
 
 class _PacketSink:
