@@ -110,8 +110,9 @@ def write_reversal_tlog(path: Path, rate_hz: float = 20.0) -> None:
 
 
 def test_a_landmark_seen_while_the_heading_flips_is_refused_not_placed_far_off(tmp_path: Path) -> None:
-    """Simulator run, drone d004: a frame 31 ms before such a flip got an attitude interpolated half way
-    (yaw 90 deg off, pitch ~0) and three landmarks 34-81 m off. Across the flip there is no pose."""
+    """Simulator run, drone d004: a frame 0.6 ms before such a flip got the attitude interpolated between the
+    samples either side (yaw 14 deg for a true -52, pitch 5 for 21) and three landmarks 76-110 m off.
+    Across the flip there is no pose; on either side the ground point is right."""
     write_reversal_tlog(tmp_path / "reversal.tlog")
     feed = PoseFeed(AutopilotEstimator())
     feed.feed(iter_messages(str(tmp_path / "reversal.tlog")))

@@ -72,7 +72,7 @@ def test_does_not_interpolate_across_a_local_frame_reset() -> None:
 
 def test_does_not_interpolate_across_an_attitude_jump() -> None:
     """Simulator drone d004 at a lap's end: heading -52.1 -> 127.9 deg and braking pitch 20.7 -> -20.6 deg
-    between two 20 Hz samples. Half way it interpolated yaw 90 deg off and pitch ~0, which never existed."""
+    between two 20 Hz samples: an attitude interpolated in between never existed (yaw 66 deg off, say)."""
     history = PoseHistory()
     before = Pose(130.75, -14.2, 18.3, -84.0, 0.0, math.radians(20.7), math.radians(-52.1))
     after = Pose(130.80, -14.2, 18.3, -84.0, 0.0, math.radians(-20.6), math.radians(127.9))
