@@ -9,7 +9,7 @@ from enum import Enum
 
 import numpy as np
 
-PRODUCT_WORTH = 8192  # hypotheses x matches from which one matrix product beats the planes (measured)
+PRODUCT_WORTH = 6000  # hypotheses x matches from which one matrix product beats the planes (measured: ~5000)
 
 
 class Model(str, Enum):
@@ -190,7 +190,7 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
 
 def _row_counts(mask: np.ndarray) -> np.ndarray:
     """True entries per row of a boolean (h, n) array (summing bytes is several times np.count_nonzero's speed)."""
-    return np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int32).astype(np.int64)
+    return np.asarray(np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int32))
 
 
 def inlier_counts_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray, b: np.ndarray,

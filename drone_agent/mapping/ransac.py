@@ -145,13 +145,15 @@ def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) 
 def _pairwise_distances(points: np.ndarray) -> np.ndarray:
     """Horizontal distances between all rows, float32 (they only feed comparisons).
 
-    float32 differences, squared and summed in float64 (exactly), one root rounded to float32: what
+    float32 differences, squared in float64 (exactly) and summed there, one root rounded to float32: what
     glibc's hypotf computes, but vectorised and from basic IEEE operations only.
     """
     north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
-    north_gaps, east_gaps = np.subtract.outer(north, north), np.subtract.outer(east, east)
-    squares = np.multiply(north_gaps, north_gaps, dtype=np.float64)
-    squares += np.multiply(east_gaps, east_gaps, dtype=np.float64)
+    squares = np.subtract.outer(north, north).astype(np.float64)
+    east_squares = np.subtract.outer(east, east).astype(np.float64)
+    squares *= squares
+    east_squares *= east_squares
+    squares += east_squares
     return np.sqrt(squares, out=squares).astype(np.float32)
 
 
@@ -201,8 +203,25 @@ def _best_hypothesis(rotation: np.ndarray, translation: np.ndarray, a: np.ndarra
     counts = inlier_counts_batch(rotation, translation, a, b, bound, yaw_only)
     tied = np.flatnonzero(counts == counts.max())
     squared = squared_residuals_batch(rotation[tied], translation[tied], a, b, yaw_only)
+    if tied.size == 1:
+        return np.asarray(squared[0] < bound)
     cost = np.sum(np.minimum(np.sqrt(squared), threshold), axis=1)
     return np.asarray(squared[np.argmin(cost)] < bound)
+
+
+def _refined(model: Model, a: np.ndarray, b: np.ndarray, inliers: np.ndarray, bound: float, refinements: int,
+             yaw_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Refit on the inliers until they stop changing, at most `refinements` times; then the fit (R, T)
+    of the inliers kept and its squared residuals (the loop's last fit when it stopped on them)."""
+    for _ in range(refinements):
+        rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
+        squared = squared_residuals_batch(rotation, translation, a, b, yaw_only)[0]
+        refit = squared < bound
+        if np.array_equal(refit, inliers) or np.count_nonzero(refit) < model.minimal_sample:
+            return rotation, translation, squared
+        inliers = refit
+    rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
+    return rotation, translation, squared_residuals_batch(rotation, translation, a, b, yaw_only)[0]
 
 
 def _hypotheses(model: Model, sample_a: np.ndarray, sample_b: np.ndarray,
@@ -246,14 +265,8 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     inliers = _best_hypothesis(rotation[usable], translation[usable], a, b, bound, threshold, yaw_only)
     if np.count_nonzero(inliers) < model.minimal_sample:
         return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
-    for _ in range(params.refinements):
-        rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-        refit = squared_residuals_batch(rotation, translation, a, b, yaw_only)[0] < bound
-        if np.array_equal(refit, inliers) or np.count_nonzero(refit) < model.minimal_sample:
-            break
-        inliers = refit
-    rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-    distances = np.sqrt(squared_residuals_batch(rotation, translation, a, b, yaw_only)[0])
+    rotation, translation, squared = _refined(model, a, b, inliers, bound, params.refinements, yaw_only)
+    distances = np.sqrt(squared)
     inliers = distances < threshold
     support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
     rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else math.nan
