@@ -267,10 +267,25 @@ def pair_inputs(landmarks: list[MapLandmark], params: MappingParams) -> list[tup
     return inputs
 
 
+def load_landmarks(path: str) -> list[MapLandmark]:
+    """A pickled list of MapLandmark (a file of your own: unpickling runs code); anything else exits."""
+    try:
+        with open(path, "rb") as stream:
+            landmarks = pickle.load(stream)
+    except (OSError, pickle.UnpicklingError, EOFError) as error:
+        raise SystemExit(f"--pairs-from {path}: cannot read a pickle ({error})") from None
+    if not isinstance(landmarks, list) or not all(isinstance(lm, MapLandmark) for lm in landmarks):
+        raise SystemExit(f"--pairs-from {path}: expected a pickled list of MapLandmark")
+    return landmarks
+
+
 def bench_pairwise(landmarks: list[MapLandmark], source: str, repeats: int) -> None:
     """robust_align against the baseline on every pair, interleaved so both see the same load."""
     params = mapping_params(MappingSection())
     inputs = pair_inputs(landmarks, params)
+    if not inputs:
+        print(f"pairwise alignment: {source} holds fewer than two origins, no pair to time")
+        return
     old_best = [math.inf] * len(inputs)
     new_best = [math.inf] * len(inputs)
     agreed = 0
@@ -410,8 +425,7 @@ def main(held: int, origin_counts: list[int], repeats: int, swarm: tuple[int, in
         bench_pairwise(survey_landmarks(swarm[0], per_origin=swarm[1]), f"the swarm case {swarm[0]}x{swarm[1]}",
                        repeats)
     else:
-        with open(pairs_from, "rb") as stream:
-            bench_pairwise(pickle.load(stream), pairs_from, repeats)  # a file of your own: pickle runs code
+        bench_pairwise(load_landmarks(pairs_from), pairs_from, repeats)
     bench_swarm(*swarm, repeats)
     bench_matching(held, repeats)
     bench_rebuild(origin_counts)
