@@ -255,10 +255,11 @@ def test_pairwise_distances_are_float32_hypot_bit_for_bit() -> None:
         assert np.array_equal(_pairwise_distances(points), expected)
 
 
-def test_verified_pairs_come_best_connected_first_in_index_order_within_ties() -> None:
+@pytest.mark.parametrize("count", [120, 300])  # ranks in 16 bits, and not
+def test_verified_pairs_come_best_connected_first_in_index_order_within_ties(count: int) -> None:
     rng = np.random.default_rng(41)
     truth = random_pose(rng, 300.0)
-    a, b, _ = correspondences(rng, truth, count=120, noise_m=1.0)
+    a, b, _ = correspondences(rng, truth, count=count, noise_m=1.0)
     params = MappingParams(iterations=150)
     found = _verified_pairs(a, b, params)
     assert found is not None and found.shape == (150, 2)
