@@ -113,11 +113,11 @@ def _chance_of_inlier(points_b: np.ndarray, threshold: float) -> float:
     distinct matched points of b lie that close: landmarks bunch along flight lines, and a uniform
     model would call chance alignments along them significant.
     """
-    horizontal = points_b[:, :2]
-    extent = horizontal.max(axis=0) - horizontal.min(axis=0)
+    north, east = points_b[:, 0], points_b[:, 1]
+    area = float((north.max() - north.min()) * (east.max() - east.min()))
     disc = math.pi * threshold ** 2
-    uniform = min(1.0, disc / max(float(extent[0] * extent[1]), disc))
-    distinct = _distinct_rows(horizontal)
+    uniform = min(1.0, disc / max(area, disc))
+    distinct = _distinct_rows(points_b[:, :2])
     count = distinct.shape[0]
     if count < 2:
         return uniform
@@ -263,8 +263,10 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     rotation, translation, usable = _hypotheses(model, a[samples], b[samples], params.min_spread_m)
     if not np.any(usable):
         return _rejected(DEGENERATE, n)
+    if not usable.all():
+        rotation, translation = rotation[usable], translation[usable]
     yaw_only = model is Model.YAW4  # fit_yaw_batch's rotations are yaws by construction
-    inliers = _best_hypothesis(rotation[usable], translation[usable], a, b, bound, threshold, yaw_only)
+    inliers = _best_hypothesis(rotation, translation, a, b, bound, threshold, yaw_only)
     if np.count_nonzero(inliers) < model.minimal_sample:
         return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
     rotation, translation, squared = _refined(model, a, b, inliers, bound, params.refinements, yaw_only)
