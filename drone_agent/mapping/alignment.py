@@ -172,20 +172,30 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
     shift_x = (c * mean_a[0] - s * mean_a[1]) + translation[:, 0] - mean_b[0]
     shift_y = (s * mean_a[0] + c * mean_a[1]) + translation[:, 1] - mean_b[1]
     shift_z = mean_a[2] + translation[:, 2] - mean_b[2]
-    coefficients = np.stack([
-        shift_x * shift_x + shift_y * shift_y + shift_z * shift_z, 2.0 * (c * shift_x + s * shift_y),
-        2.0 * (c * shift_y - s * shift_x), -2.0 * shift_x, -2.0 * shift_y, 2.0 * shift_z, -2.0 * c, -2.0 * s,
-        np.ones_like(c)], axis=1)
-    p_x, p_y, q_x, q_y, depth = p[:, 0], p[:, 1], q[:, 0], q[:, 1], p[:, 2] - q[:, 2]
-    features = np.stack([
-        np.ones_like(depth), p_x, p_y, q_x, q_y, depth, p_x * q_x + p_y * q_y, p_x * q_y - p_y * q_x,
-        p_x * p_x + p_y * p_y + q_x * q_x + q_y * q_y + depth * depth])
+    coefficients = np.empty((9, c.shape[0]))
+    np.add(shift_x * shift_x + shift_y * shift_y, shift_z * shift_z, out=coefficients[0])
+    np.multiply(2.0, c * shift_x + s * shift_y, out=coefficients[1])
+    np.multiply(2.0, c * shift_y - s * shift_x, out=coefficients[2])
+    np.multiply(-2.0, shift_x, out=coefficients[3])
+    np.multiply(-2.0, shift_y, out=coefficients[4])
+    np.multiply(2.0, shift_z, out=coefficients[5])
+    np.multiply(-2.0, c, out=coefficients[6])
+    np.multiply(-2.0, s, out=coefficients[7])
+    coefficients[8] = 1.0
+    p_x, p_y, q_x, q_y = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
+    features = np.empty((9, a.shape[0]))
+    features[0] = 1.0
+    features[1], features[2], features[3], features[4] = p_x, p_y, q_x, q_y
+    depth = np.subtract(p[:, 2], q[:, 2], out=features[5])
+    np.add(p_x * q_x, p_y * q_y, out=features[6])
+    np.subtract(p_x * q_y, p_y * q_x, out=features[7])
+    np.add(p_x * p_x + p_y * p_y + q_x * q_x + q_y * q_y, depth * depth, out=features[8])
     centred = max(float(np.abs(p).max()), float(np.abs(q).max()))
-    shift = float(np.abs(coefficients[:, 3:6]).max()) / 2.0
+    shift = float(np.abs(coefficients[3:6]).max()) / 2.0
     plain = 3.0 * max(float(np.abs(mean_a).max()), float(np.abs(mean_b).max())) + centred + shift  # >= |a|, |b|, |T|
     defect = float(np.abs(c * c + s * s - 1.0).max())
     error = 1e-11 * ((centred + shift + 1.0) ** 2 + (plain + 1.0) ** 2) + 2.0 * defect * centred ** 2
-    return coefficients @ features, error
+    return coefficients.T @ features, error
 
 
 def _row_counts(mask: np.ndarray) -> np.ndarray:
