@@ -9,6 +9,7 @@ import numpy as np
 
 from drone_agent.runtime.config import PerceptionSection
 from tools import eval_sim_merge
+from tools.swarm_sim.fleet import plan_fleet
 from tools.swarm_sim.render import Camera
 from tools.swarm_sim.truth import frame_to_world
 
@@ -20,7 +21,10 @@ def test_a_small_fleet_is_recorded_observed_scored_and_cached(tmp_path: Path) ->
     assert score.origins == 2 and score.wrong == 0
     assert score.per_origin[min(score.per_origin)] == (0.0, 0.0)
     assert score.fused_rms_m < 1.5  # the agent's own ground points against the simulator's truth
-    frame = next((tmp_path / SCENARIO.key / "d000" / "frames").iterdir())
+    (root,) = tmp_path.iterdir()
+    assert root.name == f"{SCENARIO.key}-{eval_sim_merge.plan_key(plan_fleet(2, 1, 30.0))}"
+    assert eval_sim_merge.plan_key(plan_fleet(2, 2, 30.0)) != eval_sim_merge.plan_key(plan_fleet(2, 1, 30.0))
+    frame = next((root / "d000" / "frames").iterdir())
     stamp = frame.stat().st_mtime_ns
     again = eval_sim_merge.main(SCENARIO, tmp_path, workers=1)
     assert frame.stat().st_mtime_ns == stamp and again == score

@@ -1,6 +1,7 @@
 """Score the global map of a simulated fleet against the simulator's truth, offline, with the agent's own code.
 
-Plans a fleet, writes its world, records every flight (frames folder + .tlog, cached under --cache),
+Plans a fleet, writes its world, records every flight (frames folder + .tlog, cached under --cache per
+scenario and fingerprint of the planned routes, so a changed layout or route is recorded afresh),
 runs the agent's pipeline on each recording (PoseFeed over the .tlog's messages, LandmarkPipeline over
 the frames in time order, as Agent._frames does), builds the global map and prints a table: origins
 aligned, per-origin yaw / translation error, wrong transforms accepted, fused landmark RMS, build time.
@@ -79,11 +80,23 @@ def sim_intrinsics(camera: Camera) -> CameraIntrinsics:
     return CameraIntrinsics(camera.fx, camera.fy, camera.cx, camera.cy)
 
 
+def plan_key(plans: list[DronePlan]) -> str:
+    """A short fingerprint of the fleet's routes and start frames: a changed layout or route never reuses a cache."""
+    digest = hashlib.blake2b(digest_size=6)
+    for plan in plans:
+        digest.update(plan.route.kind.encode())
+        for array in (plan.route.start_ne, plan.route.event_times, plan.route.delta_v):
+            digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        digest.update(np.array([plan.route.altitude_m, plan.start.north_m, plan.start.east_m,
+                                plan.start.yaw_rad]).tobytes())
+    return digest.hexdigest()
+
+
 def ensure_recordings(scenario: Scenario, cache: Path, workers: int) -> tuple[list[DronePlan], Path]:
-    """The world and every drone's recording under cache/<scenario>; only what is missing is made."""
-    root = cache / scenario.key
-    root.mkdir(parents=True, exist_ok=True)
+    """The world and every drone's recording under cache/<scenario>-<plan key>; only what is missing is made."""
     plans = plan_fleet(scenario.drones, scenario.seed, scenario.duration_s)
+    root = cache / f"{scenario.key}-{plan_key(plans)}"
+    root.mkdir(parents=True, exist_ok=True)
     world = root / "world.npy"
     if not world.exists():
         write_world(world, world_info_for(area_layout(scenario.drones), scenario.seed))
