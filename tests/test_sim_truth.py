@@ -114,11 +114,39 @@ def test_overlapping_pairs_follow_shared_ground() -> None:
     }
     assert overlapping_pairs(tracks, footprint_radius_m=50.0) == {frozenset("ab")}
     assert overlapping_pairs(tracks, footprint_radius_m=30.0) == set()
-    routes = assign_routes(area_layout(4), seed=2, duration_s=150.0)
+    layout = area_layout(4)
+    routes = assign_routes(layout, seed=2, duration_s=150.0)
     times = np.linspace(0.0, 150.0, 300)
     flown = {str(i): r.track(times)[:, :2] for i, r in enumerate(routes)}
-    pairs = overlapping_pairs(flown, footprint_radius_m=0.5 * 60.0 * math.tan(math.radians(35.0)) * 2)
-    assert {frozenset("01"), frozenset("02"), frozenset("13"), frozenset("23")} <= pairs
+    pairs = overlapping_pairs(flown, footprint_radius_m=0.25 * 2 * 80.0 * math.tan(math.radians(35.0)))
+    sharing = set()  # areas with a stretch of common edge: their routes both fly it
+    for a in layout.areas:
+        for b in layout.areas[a.index + 1:]:
+            along_north = min(a.north_max, b.north_max) - max(a.north_min, b.north_min)
+            along_east = min(a.east_max, b.east_max) - max(a.east_min, b.east_min)
+            if max(along_north, along_east) > 0 and abs(min(along_north, along_east)) < 1e-9:
+                sharing.add(frozenset((str(a.index), str(b.index))))
+    assert len(sharing) == 5 and pairs == sharing
+
+
+def test_the_fleets_overlaps_connect_every_drone_for_any_fleet_size() -> None:
+    """The simulator's default flight: whatever N, every drone is linked to drone 0 through shared ground."""
+    times = np.arange(0.0, 120.0, 2.0)
+    for n in [*range(2, 13), 16, 20, 25, 31, 42, 50, 64, 77, 100]:
+        plans = plan_fleet(n, seed=1, duration_s=120.0)
+        tracks = {plan.name: plan.route.track(times)[:, :2] for plan in plans}
+        radius = min(plan.route.altitude_m for plan in plans) * math.tan(math.radians(35.0))
+        links: dict[str, set[str]] = {name: set() for name in tracks}
+        for pair in overlapping_pairs(tracks, footprint_radius_m=0.5 * radius):
+            a, b = sorted(pair)
+            links[a].add(b)
+            links[b].add(a)
+        seen, todo = {"d000"}, ["d000"]
+        while todo:
+            for other in links[todo.pop()] - seen:
+                seen.add(other)
+                todo.append(other)
+        assert seen == set(tracks), f"{n} drones: {sorted(set(tracks) - seen)} share no ground with the rest"
 
 
 def test_run_truth_round_trips_through_plain_dicts_and_rejects_bad_ones() -> None:
@@ -145,7 +173,9 @@ def test_map_png_is_a_valid_non_blank_image_of_the_expected_size(tmp_path: Path)
     path = write_map_png(tmp_path / "map.png", world, info, layers, max_side_px=400)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     image = cv2.imread(str(path))
-    assert image.shape == (400, 400, 3)
+    scale = 400 / max(info.width_px, info.height_px)
+    assert image.shape == (round(info.height_px * scale), round(info.width_px * scale), 3)
+    assert max(image.shape) == 400
     assert image.reshape(-1, 3).std(axis=0).min() > 10
     for name, colour in drone_colours(list(true_tracks)).items():
         assert np.sum(np.all(image == np.array(colour, np.uint8), axis=2)) > 50, f"{name}'s track is missing"

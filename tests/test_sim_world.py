@@ -11,18 +11,18 @@ import pytest
 
 from tools.swarm_sim.camera import SimCamera
 from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned
-from tools.swarm_sim.layout import area_layout
+from tools.swarm_sim.layout import AreaLayout, DroneArea, area_layout
 from tools.swarm_sim.render import Camera, pixel_to_ground, project_ground, render
-from tools.swarm_sim.routes import (assign_routes, attitude_for_acceleration, lawnmower_waypoints,
-                                    route_through)
+from tools.swarm_sim.routes import (assign_routes, attitude_for_acceleration, lawnmower_waypoints, perimeter_lap,
+                                    random_waypoints, route_through)
 from tools.swarm_sim.world import (OUTSIDE_COLOUR, WorldInfo, generate_world, open_world, sidecar_path,
                                    world_info_for, write_world)
 
 
 @pytest.fixture(scope="module")
 def world_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 4-drone world written once for the module."""
-    info = world_info_for(area_layout(4), seed=11)
+    """A world written once for the module, big enough for 30 tiles and any 4-drone layout's routes."""
+    info = world_info_for(area_layout(4, cell_m=220.0), seed=11)
     return write_world(tmp_path_factory.mktemp("world") / "world.npy", info)
 
 
@@ -84,8 +84,8 @@ def test_world_opens_as_a_read_only_memmap_with_its_sidecar(world_file: Path) ->
 
 def test_oversized_worlds_are_refused_and_failed_writes_leave_no_files(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="coarser pixels"):
-        world_info_for(area_layout(2000), seed=1)
-    assert world_info_for(area_layout(2000), seed=1, metres_per_pixel=0.5).width_px > 0
+        world_info_for(area_layout(4000), seed=1)
+    assert world_info_for(area_layout(4000), seed=1, metres_per_pixel=0.5).width_px > 0
     with pytest.raises(ValueError):
         world_info_for(area_layout(1), seed=1, metres_per_pixel=0.0)
     with pytest.raises(TypeError):
@@ -119,16 +119,58 @@ def test_open_world_rejects_bad_files_with_a_clear_error(tmp_path: Path) -> None
         open_world(path)
 
 
+def _shared_edge_m(a: DroneArea, b: DroneArea) -> float:
+    """Length of edge two areas share (0 when they are apart or meet at a corner point only)."""
+    along_north = min(a.north_max, b.north_max) - max(a.north_min, b.north_min)
+    along_east = min(a.east_max, b.east_max) - max(a.east_min, b.east_min)
+    if abs(along_north) < 1e-9 and along_east > 0:
+        return along_east
+    if abs(along_east) < 1e-9 and along_north > 0:
+        return along_north
+    return 0.0
+
+
+def _touching(layout: AreaLayout) -> dict[int, set[int]]:
+    return {a.index: {b.index for b in layout.areas if b is not a and _shared_edge_m(a, b) > 0}
+            for a in layout.areas}
+
+
+def _connected(links: dict[int, set[int]]) -> bool:
+    seen, todo = {0}, [0]
+    while todo:
+        for other in links[todo.pop()] - seen:
+            seen.add(other)
+            todo.append(other)
+    return len(seen) == len(links)
+
+
 def test_layout_gives_each_drone_its_own_area_with_shared_edges() -> None:
     layout = area_layout(10, cell_m=200.0, margin_m=100.0)
-    assert len(layout.areas) == 10
+    assert [a.index for a in layout.areas] == list(range(10))
     for area in layout.areas:
         assert area.north_min >= 100.0 and area.east_min >= 100.0
         assert area.north_max <= layout.extent_north_m - 100.0 and area.east_max <= layout.extent_east_m - 100.0
-    first, second = layout.areas[0], layout.areas[1]
-    assert first.east_max == second.east_min and first.north_min == second.north_min
+        assert area.north_max - area.north_min == area.east_max - area.east_min == 200.0
+    for a in layout.areas:
+        for b in layout.areas[a.index + 1:]:
+            apart_north = min(a.north_max, b.north_max) - max(a.north_min, b.north_min)
+            apart_east = min(a.east_max, b.east_max) - max(a.east_min, b.east_min)
+            assert min(apart_north, apart_east) <= 1e-9, f"areas {a.index} and {b.index} overlap"
+            if apart_north >= -1e-9 and apart_east >= -1e-9:  # they touch: along an edge, never at a corner only
+                assert _shared_edge_m(a, b) >= 100.0, (a, b)
+    middle = np.array([layout.extent_north_m, layout.extent_east_m]) / 2
+    distances = [np.linalg.norm(np.array(a.centre) - middle) for a in layout.areas]
+    assert np.all(np.diff(distances) >= -1e-6), "drones are numbered from the middle out"
     with pytest.raises(ValueError):
         area_layout(0)
+
+
+def test_layout_is_one_connected_patch_for_every_fleet_size() -> None:
+    for n in range(2, 101):
+        layout = area_layout(n)
+        links = _touching(layout)
+        assert _connected(links), f"{n} drones: the areas fall apart"
+        assert len(links[0]) >= min(n - 1, 4), f"{n} drones: drone 0 has only {len(links[0])} neighbours"
 
 
 # --- camera --------------------------------------------------------------------------------------
@@ -266,15 +308,62 @@ def test_assigned_routes_are_seeded_in_range_and_neighbours_see_common_ground() 
     assert all(np.array_equal(a.delta_v, b.delta_v) for a, b in zip(routes, again))
     times = np.linspace(0.0, 150.0, 600)
     for route in routes:
-        assert 60.0 <= route.altitude_m <= 120.0
+        assert 80.0 <= route.altitude_m <= 100.0
         speeds = np.array([np.hypot(*route.pose_at(float(t)).velocity[:2]) for t in times[::20]])
         assert speeds.max() <= 12.0 + 1e-9
         assert route.end_time >= 150.0
     tracks = [r.track(times)[:, :2] for r in routes]
     half_footprint = min(r.altitude_m for r in routes) * math.tan(math.radians(35.0))
-    for a, b in [(0, 1), (0, 2), (1, 3), (2, 3)]:
-        gap = np.min(np.linalg.norm(tracks[a][:, None] - tracks[b][None, :], axis=2))
-        assert gap < 2 * half_footprint, f"drones {a} and {b} never see common ground"
+    links = _touching(layout)
+    assert sum(len(v) for v in links.values()) >= 2 * 4
+    for a, neighbours in links.items():
+        for b in neighbours:
+            gap = np.min(np.linalg.norm(tracks[a][:, None] - tracks[b][None, :], axis=2))
+            assert gap < 0.5 * half_footprint, f"drones {a} and {b} never fly their shared edge"
+
+
+def test_every_route_flies_its_whole_edge_first_and_stays_on_its_own_ground() -> None:
+    layout = area_layout(6)
+    for route, area in zip(assign_routes(layout, seed=5, duration_s=120.0), layout.areas):
+        lap_s = 4 * (area.north_max - area.north_min) / float(np.linalg.norm(route.delta_v[0]))
+        track = route.track(np.arange(0.0, 3 * route.sigma_s + lap_s + 5.0, 0.1))[:, :2]
+        fractions = np.linspace(0.3, 0.7, 9)  # clear of the corners, which the smoothed route rounds off
+        edge_points = np.vstack(
+            [np.column_stack([np.full(9, north), area.east_min + fractions * (area.east_max - area.east_min)])
+             for north in (area.north_min, area.north_max)]
+            + [np.column_stack([area.north_min + fractions * (area.north_max - area.north_min), np.full(9, east)])
+               for east in (area.east_min, area.east_max)])
+        gaps = np.min(np.linalg.norm(edge_points[:, None] - track[None, :], axis=2), axis=1)
+        # Where the lap ends the smoothed route turns a few metres short (~ speed x sigma / 2); an edge left out
+        # would be missed by half the area (75 m).
+        assert gaps.max() < 15.0, f"{route.kind} misses its edge by {gaps.max():.1f} m in its first lap"
+        assert np.median(gaps) < 1.0, f"{route.kind} flies beside its edges rather than on them"
+        whole = route.track(np.arange(0.0, 120.0, 1.0))[:, :2]
+        outside = np.maximum.reduce([area.north_min - whole[:, 0], whole[:, 0] - area.north_max,
+                                     area.east_min - whole[:, 1], whole[:, 1] - area.east_max, np.zeros(len(whole))])
+        assert outside.max() < 5.0, f"{route.kind} strays {outside.max():.1f} m off its own area"
+
+
+def test_perimeter_lap_starts_anywhere_and_goes_round_either_way() -> None:
+    area = area_layout(1, cell_m=100.0, margin_m=0.0).areas[0]
+    lap = perimeter_lap(area, 0.1, clockwise=True)
+    assert np.allclose(lap[0], [40.0, 0.0]) and np.allclose(lap[-1], lap[0])
+    assert np.allclose(lap[1:5], [[100.0, 0.0], [100.0, 100.0], [0.0, 100.0], [0.0, 0.0]])
+    back = perimeter_lap(area, 0.1, clockwise=False)
+    assert np.allclose(back[1:5], [[0.0, 0.0], [0.0, 100.0], [100.0, 100.0], [100.0, 0.0]])
+    assert np.allclose(perimeter_lap(area, 1.6, clockwise=True)[0], [60.0, 100.0])
+
+
+def test_random_waypoints_keep_to_the_edge_band_when_asked() -> None:
+    area = area_layout(1, cell_m=150.0, margin_m=0.0).areas[0]
+    points = random_waypoints(area, np.random.default_rng(3), 3000.0, edge_band_m=20.0)
+    to_edge = np.minimum(np.minimum(points[:, 0], 150.0 - points[:, 0]), np.minimum(points[:, 1], 150.0 - points[:, 1]))
+    assert len(points) > 20 and to_edge.min() >= 0.0 and to_edge.max() <= 20.0 + 1e-9
+    legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    assert legs.min() >= 40.0
+    anywhere = random_waypoints(area, np.random.default_rng(3), 3000.0)
+    assert np.max(np.minimum(np.minimum(anywhere[:, 0], 150.0 - anywhere[:, 0]),
+                             np.minimum(anywhere[:, 1], 150.0 - anywhere[:, 1]))) > 40.0
 
 
 def test_lawnmower_strips_reach_both_edges_of_the_area() -> None:

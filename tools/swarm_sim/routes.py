@@ -162,6 +162,22 @@ def route_through(kind: str, waypoints: np.ndarray, speed: float, altitude_m: fl
     return Route(kind, pts[0].copy(), float(altitude_m), float(sigma_s), times, delta_v)
 
 
+def perimeter_lap(area: DroneArea, start_fraction: float, clockwise: bool) -> np.ndarray:
+    """One lap along the area's edges (the ground it shares with its neighbours) and back to its start.
+
+    The start lies start_fraction of the way round, clockwise from the south-west corner.
+    """
+    n0, n1, e0, e1 = area.north_min, area.north_max, area.east_min, area.east_max
+    corners = np.array([(n0, e0), (n1, e0), (n1, e1), (n0, e1)])  # clockwise seen from above (north up)
+    sides = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
+    along = (start_fraction % 1.0) * float(sides.sum())
+    side = min(int(np.searchsorted(np.cumsum(sides), along, side="right")), 3)
+    into = (along - float(sides[:side].sum())) / sides[side]
+    start = corners[side] + into * (corners[(side + 1) % 4] - corners[side])
+    steps = range(1, 5) if clockwise else range(0, -4, -1)
+    return np.vstack([start, *(corners[(side + k) % 4] for k in steps), start])
+
+
 def lawnmower_waypoints(area: DroneArea, spacing_m: float, along_north: bool) -> np.ndarray:
     """Strips across the whole area (edges included, so neighbours' footprints overlap), boustrophedon order."""
     height = area.north_max - area.north_min
@@ -182,27 +198,28 @@ def lawnmower_waypoints(area: DroneArea, spacing_m: float, along_north: bool) ->
     return np.array(points)
 
 
-def loop_waypoints(area: DroneArea, inset_m: float) -> np.ndarray:
-    """One lap of a chamfered rectangle just inside the area's edges, back to the start."""
-    n0, n1 = area.north_min + inset_m, area.north_max - inset_m
-    e0, e1 = area.east_min + inset_m, area.east_max - inset_m
-    cut = 0.15 * min(n1 - n0, e1 - e0)
-    lap = [(n0, e0 + cut), (n0, e1 - cut), (n0 + cut, e1), (n1 - cut, e1), (n1, e1 - cut),
-           (n1, e0 + cut), (n1 - cut, e0), (n0 + cut, e0), (n0, e0 + cut)]
-    return np.array(lap)
+def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float, start: np.ndarray | None = None,
+                     edge_band_m: float | None = None, max_turn_rad: float = math.radians(120),
+                     min_leg_m: float = 40.0) -> np.ndarray:
+    """Random points in the area (within edge_band_m of an edge if given) with bounded turns, from `start`."""
+    lo = np.array([area.north_min, area.east_min])
+    hi = np.array([area.north_max, area.east_max])
 
+    def draw() -> np.ndarray:
+        point = rng.uniform(lo, hi)
+        if edge_band_m is None:
+            return point
+        gaps = np.concatenate([point - lo, hi - point])  # to the south, west, north and east edges
+        side = int(np.argmin(gaps))
+        axis, inward = side % 2, (1.0 if side < 2 else -1.0)
+        point[axis] = (lo if side < 2 else hi)[axis] + inward * min(float(rng.uniform(0.0, edge_band_m)), gaps[side])
+        return point
 
-def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
-                     max_turn_rad: float = math.radians(120), min_leg_m: float = 40.0) -> np.ndarray:
-    """Random points in the area (slightly beyond its edges) with bounded turns, until the path is long enough."""
-    grow = 0.1 * (area.north_max - area.north_min)
-    lo = np.array([area.north_min - grow, area.east_min - grow])
-    hi = np.array([area.north_max + grow, area.east_max + grow])
-    points = [rng.uniform(lo, hi)]
+    points = [draw() if start is None else np.asarray(start, dtype=np.float64)]
     total = 0.0
     heading: float | None = None
     while total < length_m:
-        candidate = rng.uniform(lo, hi)
+        candidate = draw()
         leg = candidate - points[-1]
         leg_len = float(np.linalg.norm(leg))
         new_heading = math.atan2(leg[1], leg[0])
@@ -214,9 +231,13 @@ def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
     return np.array(points)
 
 
+def _path_length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
 def _repeat_to_length(lap: np.ndarray, length_m: float) -> np.ndarray:
     """Fly a pattern forward then backward until the path is at least length_m long."""
-    lap_len = float(np.linalg.norm(np.diff(lap, axis=0), axis=1).sum())
+    lap_len = _path_length(lap)
     points = [lap]
     total = lap_len
     forward = False
@@ -229,25 +250,53 @@ def _repeat_to_length(lap: np.ndarray, length_m: float) -> np.ndarray:
 
 def route_for_area(area: DroneArea, kind: str, rng: np.random.Generator, duration_s: float,
                    speed: float, altitude_m: float, hfov_deg: float = 70.0) -> Route:
-    """One route of the given kind over an area, long enough to fly for duration_s."""
-    length = speed * duration_s
-    footprint_width = 2 * altitude_m * math.tan(math.radians(hfov_deg) / 2)
-    if kind == "lawnmower":
-        lap = lawnmower_waypoints(area, spacing_m=0.6 * footprint_width, along_north=bool(rng.random() < 0.5))
-        waypoints = _repeat_to_length(lap, length)
-    elif kind == "loop":
-        waypoints = _repeat_to_length(loop_waypoints(area, inset_m=0.1 * footprint_width), length)
-    elif kind == "random":
-        waypoints = random_waypoints(area, rng, length)
-    else:
+    """A lap of the area's edges first (the ground shared with the neighbours), then the kind's pattern, for duration_s.
+
+    loop: more laps, alternating direction; lawnmower: strips across the area from the lap's corner (the
+    outer strips on two edges); random: random waypoints within a quarter footprint of an edge, so the
+    neighbours keep seeing it. Every waypoint is in the area, so the smoothed route stays on its own ground.
+    """
+    if kind not in ROUTE_KINDS:
         raise ValueError(f"unknown route kind {kind!r}, expected one of {ROUTE_KINDS}")
+    length = speed * duration_s
+    footprint = 2 * altitude_m * math.tan(math.radians(hfov_deg) / 2)
+    clockwise = bool(rng.random() < 0.5)
+    if kind == "lawnmower":
+        along_north = bool(rng.random() < 0.5)
+        strips = lawnmower_waypoints(area, 0.6 * footprint, along_north)
+        flip = rng.random(2) < 0.5  # start from a random corner: mirror the strips north-south and/or east-west
+        low, high = np.array([area.north_min, area.east_min]), np.array([area.north_max, area.east_max])
+        strips = np.where(flip, low + high - strips, strips)
+        lap = perimeter_lap(area, _corner_fraction(area, strips[0]), clockwise)
+        waypoints = _repeat_to_length(np.vstack([lap, strips[1:]]), length)
+    elif kind == "loop":
+        waypoints = _repeat_to_length(perimeter_lap(area, float(rng.random()), clockwise), length)
+    else:
+        lap = perimeter_lap(area, float(rng.random()), clockwise)
+        rest = max(length - _path_length(lap), 1.0)
+        band = 0.25 * footprint
+        waypoints = np.vstack([lap, random_waypoints(area, rng, rest, start=lap[-1], edge_band_m=band)[1:]])
     return route_through(kind, waypoints, speed, altitude_m)
 
 
+def _corner_fraction(area: DroneArea, corner: np.ndarray) -> float:
+    """Where a corner of the area lies on perimeter_lap's clockwise scale (0 south-west, 0.25 per side of a square)."""
+    n0, e0 = area.north_min, area.east_min
+    height, width = area.north_max - n0, area.east_max - e0
+    north_side, east_side = bool(corner[0] > n0 + 0.5 * height), bool(corner[1] > e0 + 0.5 * width)
+    along = {(False, False): 0.0, (True, False): height, (True, True): height + width,
+             (False, True): 2 * height + width}[(north_side, east_side)]
+    return along / (2 * (height + width))
+
+
 def assign_routes(layout: AreaLayout, seed: int, duration_s: float,
-                  altitude_range_m: tuple[float, float] = (60.0, 120.0),
+                  altitude_range_m: tuple[float, float] = (80.0, 100.0),
                   speed_range: tuple[float, float] = (5.0, 12.0)) -> list[Route]:
-    """One seeded route per area, kinds in turn, with its own altitude and speed; edges overlap neighbours."""
+    """One seeded route per area, kinds in turn, with its own altitude and speed; edges overlap neighbours.
+
+    Altitudes stay within a survey band (footprints 112-140 m): a landmark's descriptor is its whole frame's
+    colour histogram, so neighbours only recognise common ground when they see it at a similar scale.
+    """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be > 0, got {duration_s}")
     rng = np.random.default_rng(seed)
