@@ -42,6 +42,7 @@ class MapResult:
     snapshot: models.GlobalMap
     landmarks: int
     build_s: float
+    build_cpu_s: float  # the map thread's own CPU time: what the build really took from the machine
     findings: dict[Pair, Matches]
 
 
@@ -173,7 +174,9 @@ class MapService:
         """Rebuild whenever something new arrived, until `stop`.
 
         Between builds it waits `min_interval_s`, or longer so that building takes at most
-        `build_share` of the time: the map never starves the camera, MAVLink or gossip.
+        `build_share` of a core: the map never starves the camera, MAVLink or gossip. The share is
+        of CPU time, not wall time: on a crowded machine a build waits for the CPU, and pausing in
+        proportion to that wait slowed 50 agents' convergence to minutes.
         """
         loop = asyncio.get_running_loop()
         try:
@@ -193,7 +196,7 @@ class MapService:
                 self.builds += 1
                 self._on_result(result)
                 self._publish_findings(result.findings)
-                idle = result.build_s * (1.0 / self.build_share - 1.0)
+                idle = result.build_cpu_s * (1.0 / self.build_share - 1.0)
                 await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
             self._executor.shutdown(wait=True, cancel_futures=True)
@@ -205,14 +208,16 @@ class MapService:
                 self._on_hint(pair, found)
 
     def _build(self, batch: list[tuple[MapLandmark, float]], hints: list[PairHint]) -> MapResult:
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.thread_time()
         for landmark, sigma in batch:
             self._sigmas[landmark.key] = sigma
         self._held += self._builder.add(landmark for landmark, _ in batch)
         self._builder.add_hints(hints)
         built = self._builder.build()
         wire = snapshot(self.agent, built, self._sigmas, self._full_rotation)
-        return MapResult(built, wire, self._held, time.perf_counter() - started, self._builder.findings())
+        findings = self._builder.findings()
+        return MapResult(built, wire, self._held, time.perf_counter() - started, time.thread_time() - started_cpu,
+                         findings)
 
 
 async def _wait_either(event: asyncio.Event, stop: asyncio.Event) -> None:
