@@ -120,3 +120,34 @@ def test_a_later_hint_of_the_same_publisher_replaces_its_earlier_one_and_an_olde
     assert observer.add_hints([PairHint("o0", 2, "o0", "o1", bad)]) == 0
     assert observer.add_hints([PairHint("o0", 4, "o0", "o1", bad)]) == 1
     assert not observer.build().pairs[("o0", "o1")].accepted
+
+
+def test_hints_and_landmarks_in_any_order_and_batches_give_the_one_shot_map() -> None:
+    """Hints found on partial sets (several per pair, different fits) arrive interleaved with landmarks."""
+    landmarks = strip_landmarks()
+    rng = np.random.default_rng(3)
+    hints: list[PairHint] = []
+    for fraction in (0.5, 0.75, 1.0):  # each drone searches what it held at three moments
+        held = [lm for lm in landmarks if (lm.seq / 120.0) < fraction or fraction == 1.0]
+        for name in sorted({lm.origin for lm in landmarks}):
+            searcher = GlobalMapBuilder(searcher=name)
+            searcher.add(held)
+            searcher.build()
+            for (a, b), matches in searcher.findings().items():
+                if matches:
+                    hints.append(PairHint(name, len(hints), a, b, matches))
+    assert len(hints) > 8
+    one_shot = GlobalMapBuilder(searcher="operator")
+    one_shot.add(landmarks)
+    one_shot.add_hints(hints)
+    reference = one_shot.build()
+    for _ in range(8):
+        builder = GlobalMapBuilder(searcher="o1")
+        items: list[MapLandmark | PairHint] = [*landmarks, *hints]
+        order = rng.permutation(len(items))
+        for chunk in np.array_split(order, 6):
+            batch = [items[i] for i in chunk]
+            builder.add(lm for lm in batch if isinstance(lm, MapLandmark))
+            builder.add_hints(h for h in batch if isinstance(h, PairHint))
+            builder.build()
+        assert builder.build().canonical == reference.canonical

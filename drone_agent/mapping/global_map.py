@@ -359,12 +359,14 @@ class GlobalMapBuilder:
 
 
     def _placed(self, names: list[str], edges: list[Edge]) -> tuple[dict[str, OriginFrame], list[tuple[str, str]]]:
-        """place_and_refine, reused while the origins and the accepted pairs' inliers are unchanged."""
+        """place_and_refine, reused while the origins and the accepted pairs' inliers and transforms are
+        unchanged (two hints can end on the same inliers from different fits: the mask alone is not enough)."""
         digest = hashlib.blake2b("\x00".join(names).encode(), digest_size=16)
         for edge in edges:
             outcome = self._pairs[(edge.a, edge.b)]
             digest.update(f"{edge.a}\x00{edge.b}\x00".encode() + outcome.candidate_key
-                          + np.packbits(outcome.inlier_mask).tobytes())
+                          + np.packbits(outcome.inlier_mask).tobytes()
+                          + edge.b_from_a.rotation.tobytes() + edge.b_from_a.translation.tobytes())
         key = digest.digest()
         if self._placement is None or self._placement[0] != key:
             matches = {(e.a, e.b): self._edge_matches(self._pairs[(e.a, e.b)].inliers) for e in edges}
