@@ -344,6 +344,17 @@ def test_every_route_flies_its_whole_edge_first_and_stays_on_its_own_ground() ->
         assert outside.max() < 5.0, f"{route.kind} strays {outside.max():.1f} m off its own area"
 
 
+def test_no_route_turns_back_on_itself() -> None:
+    """A half turn at rest flips the course-following heading in an instant, which no multirotor does."""
+    times = np.arange(0.0, 300.0, 0.1)
+    routes = assign_routes(area_layout(9), seed=2, duration_s=300.0)
+    assert {r.kind for r in routes} == {"lawnmower", "loop", "random"}
+    for route in routes:
+        yaws = np.array([route.pose_at(float(t)).yaw for t in times])
+        steps = np.degrees(np.abs(np.angle(np.exp(1j * np.diff(yaws)))))
+        assert steps.max() < 10.0, f"{route.kind} turns {steps.max():.0f} deg in 0.1 s"
+
+
 def test_perimeter_lap_starts_anywhere_and_goes_round_either_way() -> None:
     area = area_layout(1, cell_m=100.0, margin_m=0.0).areas[0]
     lap = perimeter_lap(area, 0.1, clockwise=True)

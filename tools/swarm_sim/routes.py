@@ -199,9 +199,12 @@ def lawnmower_waypoints(area: DroneArea, spacing_m: float, along_north: bool) ->
 
 
 def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float, start: np.ndarray | None = None,
-                     edge_band_m: float | None = None, max_turn_rad: float = math.radians(120),
-                     min_leg_m: float = 40.0) -> np.ndarray:
-    """Random points in the area (within edge_band_m of an edge if given) with bounded turns, from `start`."""
+                     edge_band_m: float | None = None, heading: float | None = None,
+                     max_turn_rad: float = math.radians(120), min_leg_m: float = 40.0) -> np.ndarray:
+    """Random points in the area (within edge_band_m of an edge if given) with bounded turns, from `start`.
+
+    `heading` (radians from north) is the course the drone arrives with, so the first turn is bounded too.
+    """
     lo = np.array([area.north_min, area.east_min])
     hi = np.array([area.north_max, area.east_max])
 
@@ -217,7 +220,6 @@ def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
 
     points = [draw() if start is None else np.asarray(start, dtype=np.float64)]
     total = 0.0
-    heading: float | None = None
     while total < length_m:
         candidate = draw()
         leg = candidate - points[-1]
@@ -235,16 +237,31 @@ def _path_length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
 
 
-def _repeat_to_length(lap: np.ndarray, length_m: float) -> np.ndarray:
-    """Fly a pattern forward then backward until the path is at least length_m long."""
-    lap_len = _path_length(lap)
+def _laps_to_length(lap: np.ndarray, length_m: float) -> np.ndarray:
+    """Fly a closed lap again and again, the same way round (turning back would flip the heading on the spot)."""
+    laps = math.ceil(length_m / max(_path_length(lap), 1e-9))
+    return np.vstack([lap, *[lap[1:]] * max(0, laps - 1)])
+
+
+def _strips_from(area: DroneArea, corner: np.ndarray, spacing_m: float, along_north: bool) -> np.ndarray:
+    """lawnmower_waypoints mirrored so that the strips start at the given corner of the area."""
+    strips = lawnmower_waypoints(area, spacing_m, along_north)
+    low, high = np.array([area.north_min, area.east_min]), np.array([area.north_max, area.east_max])
+    return np.where(np.isclose(corner, low), strips, low + high - strips)
+
+
+def _criss_cross(area: DroneArea, lap: np.ndarray, spacing_m: float, along_north: bool, length_m: float) -> np.ndarray:
+    """After the lap, strips along one axis then the other, each set from the corner where the last one ended.
+
+    Switching axis at a corner is a quarter turn; repeating the same strips backwards would be a half turn.
+    """
     points = [lap]
-    total = lap_len
-    forward = False
+    total = _path_length(lap)
     while total < length_m:
-        points.append((lap if forward else lap[::-1])[1:])
-        forward = not forward
-        total += lap_len
+        strips = _strips_from(area, points[-1][-1], spacing_m, along_north)
+        points.append(strips[1:])
+        total += _path_length(strips)
+        along_north = not along_north
     return np.vstack(points)
 
 
@@ -252,31 +269,41 @@ def route_for_area(area: DroneArea, kind: str, rng: np.random.Generator, duratio
                    speed: float, altitude_m: float, hfov_deg: float = 70.0) -> Route:
     """A lap of the area's edges first (the ground shared with the neighbours), then the kind's pattern, for duration_s.
 
-    loop: more laps, alternating direction; lawnmower: strips across the area from the lap's corner (the
-    outer strips on two edges); random: random waypoints within a quarter footprint of an edge, so the
-    neighbours keep seeing it. Every waypoint is in the area, so the smoothed route stays on its own ground.
+    loop: more laps the same way round; lawnmower: strips across the area from the lap's corner (the outer
+    strips on two edges), then across the other way; random: random waypoints within a quarter footprint of
+    an edge, so the neighbours keep seeing it. Every waypoint is in the area, so the smoothed route stays on
+    its own ground, and no turn is sharper than random_waypoints' bound, so the heading never flips on the spot.
     """
     if kind not in ROUTE_KINDS:
         raise ValueError(f"unknown route kind {kind!r}, expected one of {ROUTE_KINDS}")
     length = speed * duration_s
     footprint = 2 * altitude_m * math.tan(math.radians(hfov_deg) / 2)
-    clockwise = bool(rng.random() < 0.5)
     if kind == "lawnmower":
         along_north = bool(rng.random() < 0.5)
-        strips = lawnmower_waypoints(area, 0.6 * footprint, along_north)
-        flip = rng.random(2) < 0.5  # start from a random corner: mirror the strips north-south and/or east-west
-        low, high = np.array([area.north_min, area.east_min]), np.array([area.north_max, area.east_max])
-        strips = np.where(flip, low + high - strips, strips)
-        lap = perimeter_lap(area, _corner_fraction(area, strips[0]), clockwise)
-        waypoints = _repeat_to_length(np.vstack([lap, strips[1:]]), length)
+        corner = np.array([area.north_min, area.east_min]) + (rng.random(2) < 0.5) * np.array(
+            [area.north_max - area.north_min, area.east_max - area.east_min])
+        first_strip = _strips_from(area, corner, 0.6 * footprint, along_north)[:2]
+        # The lap leaves along the first strip's edge, so it comes back along the other edge: a quarter turn.
+        lap = perimeter_lap(area, _corner_fraction(area, corner), _clockwise_along(area, first_strip))
+        waypoints = _criss_cross(area, lap, 0.6 * footprint, along_north, length)
     elif kind == "loop":
-        waypoints = _repeat_to_length(perimeter_lap(area, float(rng.random()), clockwise), length)
+        waypoints = _laps_to_length(perimeter_lap(area, float(rng.random()), bool(rng.random() < 0.5)), length)
     else:
-        lap = perimeter_lap(area, float(rng.random()), clockwise)
+        lap = perimeter_lap(area, float(rng.random()), bool(rng.random() < 0.5))
         rest = max(length - _path_length(lap), 1.0)
+        last_leg = lap[-1] - lap[-2]
+        heading = math.atan2(float(last_leg[1]), float(last_leg[0]))
         band = 0.25 * footprint
-        waypoints = np.vstack([lap, random_waypoints(area, rng, rest, start=lap[-1], edge_band_m=band)[1:]])
+        waypoints = np.vstack([lap, random_waypoints(area, rng, rest, start=lap[-1], edge_band_m=band,
+                                                     heading=heading)[1:]])
     return route_through(kind, waypoints, speed, altitude_m)
+
+
+def _clockwise_along(area: DroneArea, leg: np.ndarray) -> bool:
+    """Whether a leg along one of the area's edges runs clockwise round it (seen from above, north up)."""
+    centre = np.array(area.centre)
+    offset, step = leg[0] - centre, leg[1] - leg[0]
+    return bool(offset[0] * step[1] - offset[1] * step[0] > 0)
 
 
 def _corner_fraction(area: DroneArea, corner: np.ndarray) -> float:
