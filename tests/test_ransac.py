@@ -248,8 +248,8 @@ def test_squared_bound_splits_squares_exactly_where_their_roots_reach_the_thresh
 def test_pairwise_distances_are_float32_hypot_bit_for_bit() -> None:
     """The previous decisions were taken on np.hypot of float32 differences (glibc's hypotf)."""
     rng = np.random.default_rng(40)
-    for scale in (1.0, 300.0, 5e4, 1e7):
-        points = rng.normal(size=(150, 3)) * scale
+    for scale, count in ((1.0, 150), (300.0, 600), (5e4, 150), (1e7, 300)):  # 600, 300: several row blocks
+        points = rng.normal(size=(count, 3)) * scale
         north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
         expected = np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east))
         assert np.array_equal(_pairwise_distances(points), expected)

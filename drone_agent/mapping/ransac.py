@@ -1,4 +1,9 @@
-"""RANSAC around the closed-form fits: minimal samples from a seeded generator, then refits on inliers."""
+"""RANSAC around the closed-form fits: minimal samples from a seeded generator, then refits on inliers.
+
+Every shortcut here (hypotheses counted from one matrix product, squared residuals against an exact
+bound, two-match fits on columns) reproduces the straightforward computation bit for bit, so the
+decisions, and hence every drone's map, do not depend on which path ran.
+"""
 from __future__ import annotations
 
 import functools
@@ -25,6 +30,8 @@ TOO_FEW_INLIERS = "too_few_inliers"
 NOT_SIGNIFICANT = "not_significant"
 ILL_CONDITIONED = "ill_conditioned"
 ACCEPTED = "accepted"
+
+DISTANCE_BLOCK = 256  # rows of candidate distances computed at once (float64 scratch: 2 x 256 x n)
 
 
 @dataclass(frozen=True)
@@ -146,15 +153,20 @@ def _pairwise_distances(points: np.ndarray) -> np.ndarray:
     """Horizontal distances between all rows, float32 (they only feed comparisons).
 
     float32 differences, squared in float64 (exactly) and summed there, one root rounded to float32: what
-    glibc's hypotf computes, but vectorised and from basic IEEE operations only.
+    glibc's hypotf computes, but vectorised and from basic IEEE operations only. Rows go in blocks,
+    so the float64 scratch stays small however many candidates come.
     """
     north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
-    squares = np.subtract.outer(north, north).astype(np.float64)
-    east_squares = np.subtract.outer(east, east).astype(np.float64)
-    squares *= squares
-    east_squares *= east_squares
-    squares += east_squares
-    return np.sqrt(squares, out=squares).astype(np.float32)
+    distances = np.empty((north.size, north.size), dtype=np.float32)
+    for start in range(0, north.size, DISTANCE_BLOCK):
+        rows = slice(start, start + DISTANCE_BLOCK)
+        squares = np.subtract.outer(north[rows], north).astype(np.float64)
+        east_squares = np.subtract.outer(east[rows], east).astype(np.float64)
+        squares *= squares
+        east_squares *= east_squares
+        squares += east_squares
+        distances[rows] = np.sqrt(squares, out=squares)
+    return distances
 
 
 def _verified_pairs(a: np.ndarray, b: np.ndarray, params: MappingParams) -> np.ndarray | None:
