@@ -13,6 +13,7 @@ from drone_agent.mapping.ransac import (
     NOT_SIGNIFICANT,
     TOO_FEW_CANDIDATES,
     _chance_of_inlier,
+    _distinct_count,
     _pairwise_distances,
     _verified_pairs,
     false_alarms,
@@ -293,3 +294,15 @@ def test_non_finite_matches_are_our_misuse() -> None:
         b[3, 1] = bad
         with pytest.raises(ValueError, match="finite"):
             robust_align(a, b, MappingParams(), np.random.default_rng(0))
+
+
+def test_distinct_count_is_bytewise_with_or_without_shared_first_coordinates() -> None:
+    rng = np.random.default_rng(44)
+    points = np.round(rng.normal(size=(40, 3)) * 3) / 2  # many shared first coordinates
+    points[10:15] = points[0]  # one landmark matched six times
+    signed = points.copy()
+    signed[:, 0] = 0.0
+    signed[::2, 0] = -0.0  # -0.0 and 0.0 are different bytes, as the old unique-based count had them
+    for case in (points, signed, points[:0], points[:1], rng.normal(size=(30, 3))):
+        rows = {row.tobytes() for row in np.ascontiguousarray(case)}
+        assert _distinct_count(case) == len(rows)

@@ -206,6 +206,10 @@ def _distinct_rows(points: np.ndarray) -> np.ndarray:
 
 
 def _distinct_count(points: np.ndarray) -> int:
+    """How many distinct rows (bytewise); when no two first coordinates share their bits, all of them."""
+    firsts = np.sort(np.ascontiguousarray(points[:, 0]).view(np.int64))
+    if not np.any(firsts[1:] == firsts[:-1]):
+        return int(firsts.size)
     return int(_distinct_rows(points).shape[0])
 
 
