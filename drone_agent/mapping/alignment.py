@@ -10,6 +10,7 @@ from enum import Enum
 import numpy as np
 
 PRODUCT_WORTH = 6000  # hypotheses x matches from which one matrix product beats the planes (measured: ~5000)
+PRODUCT_BLOCK = 24_000  # entries per product block: cache-sized, and memory stays bounded for any iterations
 
 
 class Model(str, Enum):
@@ -154,9 +155,10 @@ def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray
     return np.asarray(np.sqrt(squared_residuals_batch(rotation, translation, a, b)))
 
 
-def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
-                      b: np.ndarray) -> tuple[np.ndarray, float]:
-    """squared_residuals_batch for a stack of yaws as one product (h, 9) @ (9, n), and how far off it may be.
+def _expansion(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
+               b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """squared_residuals_batch for a stack of yaws as a product C.T @ F of (9, h) and (9, n), and how
+    far off that product may be.
 
     About the centroids, with p = a - ā, q = b - b̄, d = p_z - q_z, T' = R·ā + T - b̄ = (u, v, w):
     |R·p + T' - q|² = |T'|² + 2(cu + sv)p_x + 2(cv - su)p_y - 2u q_x - 2v q_y + 2w d
@@ -195,7 +197,7 @@ def _expanded_squares(rotation: np.ndarray, translation: np.ndarray, a: np.ndarr
     plain = 3.0 * max(float(np.abs(mean_a).max()), float(np.abs(mean_b).max())) + centred + shift  # >= |a|, |b|, |T|
     defect = float(np.abs(c * c + s * s - 1.0).max())
     error = 1e-11 * ((centred + shift + 1.0) ** 2 + (plain + 1.0) ** 2) + 2.0 * defect * centred ** 2
-    return coefficients.T @ features, error
+    return coefficients, features, error
 
 
 def _row_counts(mask: np.ndarray) -> np.ndarray:
@@ -207,17 +209,23 @@ def inlier_counts_batch(rotation: np.ndarray, translation: np.ndarray, a: np.nda
                         bound: float, yaw_only: bool | None = None) -> np.ndarray:
     """How many squared_residuals_batch entries of each hypothesis fall below `bound`: shape (h,).
 
-    The same counts as comparing the planes themselves. For many yaws they come from one matrix
-    product; entries it puts within its error of the bound are settled on their hypothesis' exact row.
+    The same counts as comparing the planes themselves. For many yaws they come from matrix products
+    (blocks of hypotheses); entries put within the product's error of the bound are settled on their
+    hypothesis' exact row.
     """
     yaw_only = _yaw_only(rotation) if yaw_only is None else yaw_only
     if rotation.shape[0] * a.shape[0] < PRODUCT_WORTH or not yaw_only:
         return _row_counts(squared_residuals_batch(rotation, translation, a, b, yaw_only) < bound)
-    approx, error = _expanded_squares(rotation, translation, a, b)
-    counts = _row_counts(approx < bound - error)
-    near = approx < bound + error
-    if np.count_nonzero(near) != counts.sum():
-        unsure = np.flatnonzero(_row_counts(near) != counts)
-        exact = squared_residuals_batch(rotation[unsure], translation[unsure], a, b, yaw_only)
-        counts[unsure] = _row_counts(exact < bound)
+    coefficients, features, error = _expansion(rotation, translation, a, b)
+    counts = np.empty(rotation.shape[0], dtype=np.int32)
+    step = max(1, PRODUCT_BLOCK // a.shape[0])
+    for start in range(0, rotation.shape[0], step):
+        approx = coefficients[:, start:start + step].T @ features
+        block = counts[start:start + step]
+        block[:] = _row_counts(approx < bound - error)
+        near = approx < bound + error
+        if np.count_nonzero(near) != block.sum():
+            unsure = np.flatnonzero(_row_counts(near) != block)
+            exact = squared_residuals_batch(rotation[start + unsure], translation[start + unsure], a, b, yaw_only)
+            block[unsure] = _row_counts(exact < bound)
     return counts
