@@ -11,21 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.mapping.alignment import fit_batch, residuals_batch, spread_batch
+from drone_agent.mapping.alignment import fit_batch, squared_residuals_batch
 from drone_agent.mapping.params import MappingParams
-from drone_agent.mapping.ransac import (
-    ACCEPTED,
-    DEGENERATE,
-    ILL_CONDITIONED,
-    NOT_SIGNIFICANT,
-    TOO_FEW_INLIERS,
-    AlignmentResult,
-    _chance_of_inlier,
-    _distinct_count,
-    false_alarms,
-    yaw_sigma_deg,
-)
-from drone_agent.mapping.transform import RigidTransform
+from drone_agent.mapping.ransac import TOO_FEW_CANDIDATES, AlignmentResult, accept_inliers, squared_bound
 
 PENDING = "hint_pending"  # the hint names landmarks not held yet
 NO_HINT = "no_hint"
@@ -66,11 +54,15 @@ def verify_hint(hint: PairHint, seqs_a: np.ndarray, positions_a: np.ndarray, seq
     claimed = np.array(hint.matches, dtype=np.int64).reshape(-1, 2)
     index_a = _indices(seqs_a, claimed[:, 0])
     index_b = _indices(seqs_b, claimed[:, 1])
+    n = len(candidates_a)
     if index_a is None or index_b is None:
-        return AlignmentResult(False, PENDING, len(candidates_a), 0, float("nan"), None,
-                               np.zeros(len(candidates_a), dtype=bool))
-    return accept_inliers(positions_a[candidates_a], positions_b[candidates_b],
-                          positions_a[index_a], positions_b[index_b], params)
+        return AlignmentResult(False, PENDING, n, 0, float("nan"), None, np.zeros(n, dtype=bool))
+    if n < max(params.min_inliers, params.model.minimal_sample):
+        return AlignmentResult(False, TOO_FEW_CANDIDATES, n, 0, float("nan"), None, np.zeros(n, dtype=bool))
+    a, b = positions_a[candidates_a], positions_b[candidates_b]
+    rotation, translation = fit_batch(params.model, positions_a[index_a][None], positions_b[index_b][None])
+    seeded = squared_residuals_batch(rotation, translation, a, b)[0] < squared_bound(params.inlier_threshold_m)
+    return accept_inliers(a, b, seeded, params)
 
 
 def _indices(sorted_seqs: np.ndarray, wanted: np.ndarray) -> np.ndarray | None:
@@ -80,42 +72,3 @@ def _indices(sorted_seqs: np.ndarray, wanted: np.ndarray) -> np.ndarray | None:
         return None
     return where
 
-
-def accept_inliers(a: np.ndarray, b: np.ndarray, seed_a: np.ndarray, seed_b: np.ndarray,
-                   params: MappingParams) -> AlignmentResult:
-    """Fit the seed matches, refine over the candidates (a[i] <-> b[i]) and apply robust_align's tests."""
-    model, threshold = params.model, params.inlier_threshold_m
-    n = a.shape[0]
-    rejected = np.zeros(n, dtype=bool)
-    if n < max(params.min_inliers, model.minimal_sample) or seed_a.shape[0] < model.minimal_sample:
-        return AlignmentResult(False, TOO_FEW_INLIERS, n, 0, float("nan"), None, rejected)
-    rotation, translation = fit_batch(model, seed_a[None], seed_b[None])
-    inliers = residuals_batch(rotation, translation, a, b)[0] < threshold
-    for _ in range(params.refinements + 1):
-        if np.count_nonzero(inliers) < model.minimal_sample:
-            return AlignmentResult(False, TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)), float("nan"),
-                                   None, rejected)
-        rotation, translation = fit_batch(model, a[inliers][None], b[inliers][None])
-        refit = residuals_batch(rotation, translation, a, b)[0] < threshold
-        if np.array_equal(refit, inliers):
-            break
-        inliers = refit
-    distances = residuals_batch(rotation, translation, a, b)[0]
-    inliers = distances < threshold
-    support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
-    rms = float(np.sqrt(np.mean(distances[inliers] ** 2))) if support else float("nan")
-    alarms = false_alarms(n, support, model.minimal_sample, _chance_of_inlier(b, threshold))
-    reason = ACCEPTED
-    if support < params.min_inliers:
-        reason = TOO_FEW_INLIERS
-    elif (spread_batch(model, a[inliers][None])[0] < params.min_spread_m
-          or spread_batch(model, b[inliers][None])[0] < params.min_spread_m):
-        reason = DEGENERATE
-    elif alarms > params.max_false_alarms:
-        reason = NOT_SIGNIFICANT
-    elif yaw_sigma_deg(rms, spread_batch(model, b[inliers][None])[0], support) > params.max_yaw_sigma_deg:
-        reason = ILL_CONDITIONED
-    if reason != ACCEPTED:
-        return AlignmentResult(False, reason, n, support, rms, None, inliers, alarms)
-    return AlignmentResult(True, ACCEPTED, n, support, rms, RigidTransform(rotation[0], translation[0]),
-                           inliers, alarms)

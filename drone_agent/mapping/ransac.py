@@ -282,10 +282,21 @@ def robust_align(points_a: np.ndarray, points_b: np.ndarray, params: MappingPara
     if not usable.all():
         rotation, translation = rotation[usable], translation[usable]
     yaw_only = model is Model.YAW4  # fit_yaw_batch's rotations are yaws by construction
-    inliers = _best_hypothesis(rotation, translation, a, b, bound, threshold, yaw_only)
+    return accept_inliers(a, b, _best_hypothesis(rotation, translation, a, b, bound, threshold, yaw_only), params)
+
+
+def accept_inliers(a: np.ndarray, b: np.ndarray, inliers: np.ndarray, params: MappingParams) -> AlignmentResult:
+    """Refine from a first inlier mask over finite matches a[i] <-> b[i], then apply every acceptance test.
+
+    The end of robust_align, and all a claimed alignment (a pair hint) must pass to be believed.
+    """
+    n = a.shape[0]
+    model, threshold = params.model, params.inlier_threshold_m
     if np.count_nonzero(inliers) < model.minimal_sample:
         return _rejected(TOO_FEW_INLIERS, n, int(np.count_nonzero(inliers)))
-    rotation, translation, squared = _refined(model, a, b, inliers, bound, params.refinements, yaw_only)
+    bound = squared_bound(threshold)
+    rotation, translation, squared = _refined(model, a, b, inliers, bound, params.refinements,
+                                              model is Model.YAW4)
     distances = np.sqrt(squared)
     inliers = distances < threshold
     support = min(_distinct_count(a[inliers]), _distinct_count(b[inliers]))
