@@ -118,7 +118,7 @@ class Agent:
         self._pending_peers: list[HeldLandmark] = []
         self._hint_tasks: set[asyncio.Task[None]] = set()
         self._own_seq = asyncio.Lock()  # landmarks and hints share one seq space: number and commit in turn
-        self._poses_changed = asyncio.Condition()
+        self._pose_waiter: tuple[float, asyncio.Future[None]] | None = None  # (frame time, woken once covered)
         self._started_at = 0.0
 
     # --- the run ------------------------------------------------------------------------------
@@ -228,24 +228,28 @@ class Agent:
 
     async def _wait_for_pose(self, t: float, timeout: float) -> None:
         """Hold a frame until the poses reach its time (bounded): a replayed log may lag the frames."""
-        def covered() -> bool:
-            span = self.poses.span()
-            finished = self._mavlink is not None and self._mavlink.finished
-            return finished or (span is not None and span[1] >= t)
+        if self._poses_cover(t):
+            return
+        waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._pose_waiter = (t, waiter)
+        try:
+            await asyncio.wait_for(waiter, timeout)
+        except TimeoutError:
+            pass
+        finally:
+            self._pose_waiter = None
 
-        async with self._poses_changed:
-            try:
-                await asyncio.wait_for(self._poses_changed.wait_for(covered), timeout)
-            except TimeoutError:
-                pass
+    def _poses_cover(self, t: float) -> bool:
+        span = self.poses.span()
+        finished = self._mavlink is not None and self._mavlink.finished
+        return finished or (span is not None and span[1] >= t)
 
     def _mavlink_batch(self, messages: list[object]) -> None:
-        if self.poses.feed(messages):
-            asyncio.get_running_loop().create_task(self._notify_poses())
-
-    async def _notify_poses(self) -> None:
-        async with self._poses_changed:
-            self._poses_changed.notify_all()
+        """Poses in; the waiting frame (if any) is woken here, with no task or lock per batch."""
+        if self.poses.feed(messages) and self._pose_waiter is not None:
+            t, waiter = self._pose_waiter
+            if not waiter.done() and self._poses_cover(t):
+                waiter.set_result(None)
 
     async def _publish_own(self, observation: Observation) -> None:
         """Number, encode and commit the landmark, then publish it: state first, so nothing is lost."""
