@@ -14,11 +14,11 @@ import pytest
 
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
 
-# Issue 6's accuracy targets at the default noise. Two are printed, not asserted, while issue 6 is
-# open: frame translation under 2 m at each origin's own start point (the yaw error times the lever
-# arm from the shared ground to the start point, 0.4 deg x ~300 m = 2 m; 1.6-3.0 m in live runs), and
-# fused landmark RMS under 2 m (0.85-2.57 m: a rare landmark ~100 m off, cause not yet found, dominates it).
+# Issue 6's accuracy targets at the default noise. Frame translation under 2 m at each origin's own
+# start point is printed, not asserted, while issue 6 is open: it is the yaw error times the lever arm
+# from the shared ground to the start point (0.4 deg x ~300 m = 2 m; 1.5-2.7 m in live runs).
 MAX_YAW_DEG = 1.0
+MAX_FUSED_RMS_M = 2.0  # 0.8-1.3 m in live runs since poses are no longer interpolated across a heading flip
 WRONG_FRAMES = 0  # frames off by more than 5 deg or 10 m
 
 
@@ -51,6 +51,7 @@ def assert_accurate(report: dict[str, Any]) -> None:
     assert accuracy["aligned_origins"] == accuracy["origins"], accuracy["frame_errors"]
     assert accuracy["wrong_frames"] == WRONG_FRAMES
     assert accuracy["max_yaw_error_deg"] < MAX_YAW_DEG
+    assert accuracy["fused_rms_m"] < MAX_FUSED_RMS_M
     print(f"worst frame translation error at the start points: {accuracy['max_translation_error_m']:.2f} m, "
           f"fused landmark RMS {accuracy['fused_rms_m']:.2f} m")
 
@@ -90,9 +91,8 @@ def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Pat
 
 
 def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:
-    """Four minutes of flight: shorter flights share too little ground to align every origin (see
-    tools/eval_sim_merge.py: 5 drones x 150 s align 4 of 5)."""
-    code, report, output = run_sim(tmp_path, "agents = 5\nduration_s = 240\nbase_port = 18600\n")
+    """The default scenario (2-minute flights) with 5 drones."""
+    code, report, output = run_sim(tmp_path, "agents = 5\nbase_port = 18600\n")
     assert code == 0, output[-3000:]
     assert report["converged"] and report["distinct_map_hashes"] == 1
     assert_nothing_lost(report, tmp_path / "run")
