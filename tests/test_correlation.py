@@ -48,3 +48,14 @@ def test_flat_rows_correlate_with_nothing_and_bad_input_is_refused() -> None:
         HistogramRows.of(np.zeros((3, 512), dtype=np.float32))
     with pytest.raises(ValueError):
         correlations(some, HistogramRows.of(np.zeros((2, 256), dtype=np.uint8)))
+
+
+def test_rows_taken_by_slice_or_index_correlate_to_the_same_bits_as_in_the_whole() -> None:
+    """The candidate cache correlates a few new rows against slices of a stack: same bits as the whole product."""
+    rng = np.random.default_rng(4)
+    rows, other = HistogramRows.of(random_histograms(rng, 40)), HistogramRows.of(random_histograms(rng, 25))
+    whole = correlations(rows, other)
+    picked = np.array([3, 17, 18, 39])
+    assert np.array_equal(correlations(rows.take(picked), other), whole[picked])
+    assert np.array_equal(correlations(other, rows.take(slice(5, 30))), whole[5:30].T)
+    assert np.array_equal(correlations(rows.take(picked[:1]), other.take(slice(0, 1))), whole[3:4, :1])

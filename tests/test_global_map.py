@@ -212,3 +212,65 @@ def test_a_landmark_that_changes_no_candidates_reruns_no_ransac() -> None:
     builder.add([echo])
     builder.build()
     assert builder.pairs_realigned >= 1
+
+
+def with_exact_ties(landmarks: list[MapLandmark], seed: int) -> list[MapLandmark]:
+    """A third of the landmarks take one of four others' histograms, bit for bit: scores tie exactly."""
+    rng = np.random.default_rng(seed)
+    sources = [landmarks[i].histogram for i in rng.choice(len(landmarks), 4, replace=False)]
+    copied = set(rng.choice(len(landmarks), len(landmarks) // 3, replace=False).tolist())
+    return [MapLandmark(lm.origin, lm.seq, lm.position, sources[k % 4]) if k in copied else lm
+            for k, lm in enumerate(landmarks)]
+
+
+@pytest.mark.parametrize("mutual", [False, True])
+def test_the_candidate_cache_builds_the_whole_blocks_map_in_any_order(mutual: bool) -> None:
+    """Incremental builds through the candidate cache against a one-shot build correlating whole blocks."""
+    _, _, landmarks = strip_scene(19, [(0, 300), (200, 500), (400, 700), (100, 400)], noise_m=0.5, wrong=0.4)
+    landmarks = with_exact_ties(landmarks, 20)
+    params = MappingParams(mutual=mutual)
+    reference = GlobalMapBuilder(params, whole_blocks=True)
+    reference.add(landmarks)
+    expected = reference.build()
+    assert sum(s.accepted for s in expected.pairs.values()) >= 3
+    rng = np.random.default_rng(21)
+    for _ in range(6):
+        builder = GlobalMapBuilder(params)
+        for chunk in random_chunks(rng, landmarks):  # seqs arrive out of order, later ones in the middle
+            builder.add(chunk)
+            builder.build()
+        assert builder.build().canonical == expected.canonical
+
+
+def test_an_origin_over_the_cap_gets_its_lowest_seqs_late_and_builds_the_whole_blocks_map() -> None:
+    _, _, landmarks = strip_scene(22, [(0, 400), (300, 700)])
+    params = MappingParams(max_landmarks_per_origin=30, mutual=False)
+    reference = GlobalMapBuilder(params, whole_blocks=True)
+    reference.add(landmarks)
+    expected = reference.build()
+    builder = GlobalMapBuilder(params)
+    by_seq = sorted(landmarks, key=lambda lm: -lm.seq)  # highest first: every low seq evicts a kept one
+    for start in range(0, len(by_seq), 25):
+        builder.add(by_seq[start:start + 25])
+        builder.build()
+    assert builder.over_cap["o0"] > 0
+    assert builder.build().canonical == expected.canonical
+
+
+def test_a_conflicting_record_that_wins_after_a_build_rebuilds_the_one_shot_map() -> None:
+    """The kept record of a seq changes after its pairs were cached: positions moved, histogram the same."""
+    _, _, landmarks = strip_scene(23, [(0, 400), (300, 700)])
+    params = MappingParams(mutual=False)
+    fused = next(lm for lm in build_global_map(landmarks, params).landmarks if len(lm.sources) == 2)
+    original = next(lm for lm in landmarks if lm.key == fused.sources[0])  # an inlier of the accepted pair
+    forged = MapLandmark(original.origin, original.seq, original.position + 30.0, original.histogram)
+    winner, loser = sorted((original, forged), key=lambda lm: lm.position.tobytes() + lm.histogram.tobytes())
+    builder = GlobalMapBuilder(params)
+    builder.add([loser if lm is original else lm for lm in landmarks])
+    before = builder.build()
+    builder.add([winner])  # the smaller encoding replaces the held one
+    assert builder.conflicts == 1
+    after = builder.build()
+    assert after.canonical == build_global_map([winner if lm is original else lm for lm in landmarks],
+                                               params).canonical
+    assert after.canonical != before.canonical

@@ -6,6 +6,7 @@ import numpy as np
 from drone_agent.mapping.global_map import GlobalMapBuilder, build_global_map
 from drone_agent.mapping.hints import NO_HINT, PENDING, PairHint
 from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.synthetic import observe, random_pose, random_world
 
 WINDOWS = [(0, 300), (200, 500), (400, 700), (100, 400)]
@@ -151,3 +152,30 @@ def test_hints_and_landmarks_in_any_order_and_batches_give_the_one_shot_map() ->
             builder.add_hints(h for h in batch if isinstance(h, PairHint))
             builder.build()
         assert builder.build().canonical == reference.canonical
+
+
+def test_the_candidate_cache_gives_the_whole_blocks_map_in_hint_mode_with_the_agents_settings() -> None:
+    """mutual=False (the agent's), landmarks with seqs in the middle arriving late, hints interleaved."""
+    landmarks = strip_landmarks(5)
+    params = MappingParams(mutual=False)
+    hints: list[PairHint] = []
+    for name in sorted({lm.origin for lm in landmarks}):
+        searcher = GlobalMapBuilder(params, searcher=name)
+        searcher.add(lm for lm in landmarks if lm.seq % 4)
+        searcher.build()
+        hints += [PairHint(name, len(hints), a, b, m) for (a, b), m in searcher.findings().items() if m]
+    assert len(hints) >= 4
+    reference = GlobalMapBuilder(params, searcher="o2", whole_blocks=True)
+    reference.add(landmarks)
+    reference.add_hints(hints)
+    expected = reference.build()
+    rng = np.random.default_rng(9)
+    for _ in range(4):
+        builder = GlobalMapBuilder(params, searcher="o2")
+        items: list[MapLandmark | PairHint] = [*landmarks, *hints]
+        for chunk in np.array_split(rng.permutation(len(items)), 5):
+            builder.add(items[i] for i in chunk if isinstance(items[i], MapLandmark))
+            builder.add_hints(items[i] for i in chunk if isinstance(items[i], PairHint))
+            builder.build()
+        assert builder.build().canonical == expected.canonical
+        assert builder.findings() == reference.findings()

@@ -43,6 +43,10 @@ class HistogramRows:
         return HistogramRows(np.concatenate([p.histograms for p in parts]), np.concatenate([p.sums for p in parts]),
                              np.concatenate([p.squares for p in parts]), np.concatenate([p.norms for p in parts]))
 
+    def take(self, which: slice | np.ndarray) -> HistogramRows:
+        """Some of the rows (a slice is a view, an index array a copy), with their sums as computed."""
+        return HistogramRows(self.histograms[which], self.sums[which], self.squares[which], self.norms[which])
+
 
 def correlations(a: HistogramRows, b: HistogramRows) -> np.ndarray:
     """Eq. 1 (Pearson) between every row of a and of b, float64 (len(a), len(b)); flat rows give 0."""
@@ -50,7 +54,8 @@ def correlations(a: HistogramRows, b: HistogramRows) -> np.ndarray:
         raise ValueError("histograms must have the same length")
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    shared = np.flatnonzero(a.histograms.any(axis=0) & b.histograms.any(axis=0))
+    smaller = a if len(a) <= len(b) else b  # zero bins add nothing: the smaller side's are enough, and cheap
+    shared = np.flatnonzero(smaller.histograms.any(axis=0))
     exact32 = max(float(a.squares.max()), float(b.squares.max())) < FLOAT32_EXACT
     dtype = np.float32 if exact32 else np.float64
     dots = (a.histograms[:, shared].astype(dtype) @ b.histograms[:, shared].astype(dtype).T).astype(np.float64)

@@ -2,7 +2,9 @@
 
 `GlobalMapBuilder.add()` takes landmarks in any order; `build()` recomputes only the origin pairs whose
 sides changed (cached by a fingerprint of both sides), places origins along the strongest chains and
-fuses landmarks. Same set => same map => same `digest`, byte for byte.
+fuses landmarks. Same set => same map => same `digest`, byte for byte. With top_k=1 (the agent's
+setting) a pair's candidates come from a CandidateCache, which correlates only the landmarks that are
+new, so a rebuild costs what arrived, not what is held; other settings correlate whole blocks.
 
 Two ways to find a pair's alignment. With no `searcher`, the builder searches every pair itself. With
 `searcher` set (an agent's own id), it searches only the pairs its own origin is in and reports what
@@ -15,11 +17,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from drone_agent.mapping.candidate_cache import CandidateCache
 from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.frame_graph import Edge, OriginFrame
 from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hint
@@ -136,6 +139,12 @@ def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params
     """The pair's outcome from its correlation block; RANSAC is skipped when `cached` saw the same candidates."""
     candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
     key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
+    return align_candidates(first, second, candidates, key, params, cached)
+
+
+def align_candidates(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
+                     params: MappingParams, cached: PairOutcome | None = None) -> PairOutcome:
+    """The pair's outcome from its candidates (fingerprinted by `key`); RANSAC only if `cached` saw others."""
     if cached is not None and cached.candidate_key == key:
         return _outcome(first, second, candidates, key, cached.stats, cached.inlier_mask)
     rng = np.random.default_rng(pair_seed(first.origin, second.origin))
@@ -208,9 +217,12 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
 class GlobalMapBuilder:
     """Grow-only landmark set with a per-pair cache; `build()` gives the same map as a one-shot build."""
 
-    def __init__(self, params: MappingParams | None = None, searcher: str | None = None) -> None:
+    def __init__(self, params: MappingParams | None = None, searcher: str | None = None,
+                 whole_blocks: bool = False) -> None:
+        """`whole_blocks` correlates every changed pair's whole block even when top_k=1 (the bench's baseline)."""
         self.params = params or MappingParams()
         self.searcher = searcher
+        self._cache = None if whole_blocks or self.params.top_k != 1 else CandidateCache()
         self._landmarks: dict[str, dict[int, MapLandmark]] = {}
         self._hints: dict[tuple[str, str], dict[str, PairHint]] = {}  # pair -> publisher -> latest hint
         self._hinted: set[tuple[str, str]] = set()  # pairs whose hints changed since the last build
@@ -288,20 +300,12 @@ class GlobalMapBuilder:
         hinted, self._hinted = self._hinted, set()
         self.pairs_recomputed = self.pairs_realigned = 0
         names = sorted(self._origin_sets)
+        if self._cache is not None:
+            self._cache.refresh(self._origin_sets)
         for origin in sorted(dirty):
             stale = [other for other in names if other != origin and self._is_stale(origin, other)]
-            if not stale:
-                continue
-            mine = self._origin_sets[origin]
-            block = correlations(mine.rows, _stack([self._origin_sets[o].rows for o in stale]))
-            start = 0
-            for other in stale:
-                size = len(self._origin_sets[other].rows)
-                scores = block[:, start:start + size]
-                start += size
-                first, second = (origin, other) if origin < other else (other, origin)
-                oriented = scores if origin < other else scores.T
-                self._realign(first, second, oriented)
+            for first, second, candidates, same in self._candidates(origin, stale):
+                self._realign(first, second, candidates, same)
                 hinted.discard((first, second))
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
@@ -316,24 +320,41 @@ class GlobalMapBuilder:
         return cached is None or cached.fingerprints != (self._origin_sets[first].fingerprint,
                                                          self._origin_sets[second].fingerprint)
 
-    def _realign(self, a: str, b: str, scores: np.ndarray) -> None:
+    def _candidates(self, origin: str, others: list[str]) -> Iterator[tuple[str, str, Candidates, bool]]:
+        """Each (first, second, candidates, same landmarks as last time) of `origin` with each of `others`."""
+        params = self.params
+        if self._cache is not None:
+            yield from self._cache.pairs_of(origin, others, params.min_correlation, params.mutual)
+            return
+        if not others:
+            return
+        block = correlations(self._origin_sets[origin].rows, _stack([self._origin_sets[o].rows for o in others]))
+        ends = np.cumsum([len(self._origin_sets[o].rows) for o in others]).tolist()
+        for other, start, end in zip(others, [0, *ends[:-1]], ends):
+            scores = block[:, start:end] if origin < other else block[:, start:end].T
+            first, second = (origin, other) if origin < other else (other, origin)
+            yield first, second, candidates_from_scores(scores, params.min_correlation, params.top_k,
+                                                        params.mutual), False
+
+    def _realign(self, a: str, b: str, candidates: Candidates, same: bool) -> None:
+        """The pair's outcome from its candidates; `same` (as last time) keeps the cached fingerprint."""
         self.pairs_recomputed += 1
+        first, second = self._origin_sets[a], self._origin_sets[b]
+        previous = self._pairs.get((a, b))
+        key = (previous.candidate_key if same and previous is not None
+               else _candidate_key(first, second, candidates.index_a, candidates.index_b))
         if self.searcher is None:
-            cached = self._pairs.get((a, b))
-            outcome = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
-            self.pairs_realigned += int(cached is None or cached.candidate_key != outcome.candidate_key)
+            outcome = align_candidates(first, second, candidates, key, self.params, previous)
+            self.pairs_realigned += int(previous is None or previous.candidate_key != key)
             self._pairs[(a, b)] = outcome
             return
         if self.searcher in (a, b):
             cached = self._searched.get((a, b))
-            searched = align_scored(self._origin_sets[a], self._origin_sets[b], scores, self.params, cached)
-            self.pairs_realigned += int(cached is None or cached.candidate_key != searched.candidate_key)
+            searched = align_candidates(first, second, candidates, key, self.params, cached)
+            self.pairs_realigned += int(cached is None or cached.candidate_key != key)
             self._searched[(a, b)] = searched
-            self._pairs[(a, b)] = self._from_hints(a, b, searched.match, searched.candidate_key)
+            self._pairs[(a, b)] = self._from_hints(a, b, searched.match, key)
             return
-        first, second = self._origin_sets[a], self._origin_sets[b]
-        candidates = candidates_from_scores(scores, self.params.min_correlation, self.params.top_k, self.params.mutual)
-        key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
         self._pairs[(a, b)] = self._from_hints(a, b, MatchedPair(a, b, candidates.index_a, candidates.index_b), key)
 
     def _from_hints(self, a: str, b: str, match: MatchedPair, key: bytes) -> PairOutcome:

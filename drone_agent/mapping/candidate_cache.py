@@ -1,0 +1,187 @@
+"""Top-1 candidates kept up to date as landmarks arrive: each landmark's best match in every other origin.
+
+With top_k=1 a pair's candidates depend only on each row's and each column's first maximum of the
+pair's correlation block (np.argmax takes the lowest index, i.e. the lowest seq). So instead of the
+blocks, the cache keeps for every landmark and every other origin the best score there and where it
+sits, and `refresh` correlates only new rows: every new entry of every block at least once
+(correlations() gives the same bits however rows are batched), merged by that first-maximum rule, which
+does not care how often an entry is seen. Candidates come out as `candidates_from_scores` finds them
+on the whole block, for the cost of what is new.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from typing import Protocol
+
+import numpy as np
+
+from drone_agent.mapping.correlation import HistogramRows, correlations
+from drone_agent.mapping.matching import Candidates
+
+NOWHERE = -1  # the row of "no best yet"; its score is -inf, below any correlation
+BLOCK_ENTRIES = 1 << 21  # scores correlated at once: bounds the scratch (a few arrays of 16 MiB)
+
+
+class HeldOrigin(Protocol):
+    """One origin's landmarks sorted by seq (global_map.OriginSet)."""
+
+    @property
+    def seqs(self) -> np.ndarray: ...
+
+    @property
+    def positions(self) -> np.ndarray: ...
+
+    @property
+    def rows(self) -> HistogramRows: ...
+
+
+class CandidateCache:
+    """For every landmark (a row: origins by name, then seqs) and every origin, the best correlation
+    there and the row it sits at. One float64 and one int64 per landmark and origin, never a whole block;
+    an origin's own column is scratch, never read."""
+
+    def __init__(self, block_entries: int = BLOCK_ENTRIES) -> None:
+        self.block_entries = block_entries
+        self._held: dict[str, HeldOrigin] = {}
+        self._column: dict[str, int] = {}
+        self._start: dict[str, int] = {}
+        self._scores = np.zeros((0, 0))
+        self._best = np.zeros((0, 0), dtype=np.int64)
+        self._sizes = self._owner = self._row_start = self._row_size = self._seqs = np.zeros(0, dtype=np.int64)
+        self._generation: dict[str, int] = {}  # bumped when an origin's rows are relearnt from scratch
+        self._last: dict[tuple[str, str], tuple[int, int, np.ndarray, np.ndarray]] = {}
+
+    def refresh(self, held: Mapping[str, HeldOrigin]) -> None:
+        """Bring every best up to date with `held`; rows that were there before (same seq, histogram and
+        position) keep what they had. An origin whose old rows changed or went is relearnt whole."""
+        names = sorted(held)
+        fresh = {name: self._new_rows(name, held[name]) for name in names}
+        if names == sorted(self._held) and not any(mask.any() for mask in fresh.values()):
+            self._held = dict(held)
+            return
+        relearnt = {name for name in names if name in self._held and fresh[name].all()}
+        for name in relearnt:
+            self._generation[name] = self._generation.get(name, 0) + 1
+        self._relay(names, held, fresh, relearnt)
+        self._learn(names, np.concatenate([fresh[name] for name in names]))
+
+    def pairs_of(self, origin: str, others: list[str], min_correlation: float,
+                 mutual: bool) -> Iterator[tuple[str, str, Candidates, bool]]:
+        """(first, second, candidates, same landmarks as when last asked) of `origin` with each of `others`
+        (sorted), the candidates as candidates_from_scores(first x second block, min_correlation, 1, mutual)."""
+        if not others:
+            return
+        start, size, column = self._start[origin], len(self._held[origin].seqs), self._column[origin]
+        columns = np.array([self._column[other] for other in others])
+        rank = np.full(len(self._column), len(others))
+        rank[columns] = np.arange(len(others))
+        mine = self._scores[start:start + size][:, columns].T
+        toward, row = np.nonzero(mine >= min_correlation)
+        found_there = self._best[start:start + size][:, columns].T[toward, row]
+        theirs = np.flatnonzero((rank[self._owner] < len(others)) & (self._scores[:, column] >= min_correlation))
+        ranks = np.concatenate([toward, rank[self._owner[theirs]]])
+        here = np.concatenate([start + row, self._best[theirs, column]])
+        there = np.concatenate([found_there, theirs])
+        scores = np.concatenate([mine[toward, row], self._scores[theirs, column]])
+        leads = np.array([origin < other for other in others])[ranks]
+        first, second = np.where(leads, here, there), np.where(leads, there, here)
+        first_local, second_local = first - self._row_start[first], second - self._row_start[second]
+        keys = ranks * (size * int(self._sizes.max())) + first_local * self._row_size[second] + second_local
+        order = np.argsort(keys)
+        keys = keys[order]
+        if mutual:  # in each other's best: found from both sides
+            kept = order[np.flatnonzero(keys[1:] == keys[:-1])]
+        else:
+            distinct = np.ones(keys.size, dtype=bool)
+            distinct[1:] = keys[1:] != keys[:-1]
+            kept = order[distinct]
+        bounds = np.searchsorted(ranks[kept], np.arange(len(others) + 1)).tolist()
+        first_local, second_local, scores = first_local[kept], second_local[kept], scores[kept]
+        first_seqs, second_seqs = self._seqs[first[kept]], self._seqs[second[kept]]
+        for k, other in enumerate(others):
+            pair = (origin, other) if origin < other else (other, origin)
+            part = slice(bounds[k], bounds[k + 1])
+            same = self._same_as_last(pair, first_seqs[part], second_seqs[part])
+            yield *pair, Candidates(first_local[part], second_local[part], scores[part]), same
+
+    def _new_rows(self, name: str, now: HeldOrigin) -> np.ndarray:
+        """True for each of `now`'s rows the cache has not seen; all True when an old row changed or went."""
+        before = self._held.get(name)
+        if before is now:
+            return np.zeros(len(now.seqs), dtype=bool)
+        everything = np.ones(len(now.seqs), dtype=bool)
+        if before is None:
+            return everything
+        where = np.minimum(np.searchsorted(now.seqs, before.seqs), len(now.seqs) - 1)
+        if (not np.array_equal(now.seqs[where], before.seqs)
+                or not np.array_equal(now.rows.histograms[where], before.rows.histograms)
+                or not np.array_equal(now.positions[where], before.positions)):
+            return everything
+        everything[where] = False
+        return everything
+
+    def _relay(self, names: list[str], held: Mapping[str, HeldOrigin], fresh: dict[str, np.ndarray],
+               relearnt: set[str]) -> None:
+        """Lay the table out for the new rows and origins, keeping every old row's bests (rows renumbered)."""
+        sizes = [len(held[name].seqs) for name in names]
+        start = dict(zip(names, np.cumsum([0, *sizes[:-1]]).tolist()))
+        column = {name: k for k, name in enumerate(names)}
+        scores = np.full((sum(sizes), len(names)), -np.inf)
+        best = np.full(scores.shape, NOWHERE, dtype=np.int64)
+        kept = [name for name in names if name in self._held and name not in relearnt]
+        if kept:
+            old_rows = np.concatenate([self._start[n] + np.arange(len(self._held[n].seqs)) for n in kept])
+            new_rows = np.concatenate([start[n] + np.flatnonzero(~fresh[n]) for n in kept])
+            renumbered = np.full(self._best.shape[0] + 1, NOWHERE, dtype=np.int64)  # the last is NOWHERE's
+            renumbered[old_rows] = new_rows
+            new_columns, old_columns = [column[n] for n in kept], [self._column[n] for n in kept]
+            scores[np.ix_(new_rows, new_columns)] = self._scores[np.ix_(old_rows, old_columns)]
+            best[np.ix_(new_rows, new_columns)] = renumbered[self._best[np.ix_(old_rows, old_columns)]]
+        self._held, self._column, self._start = dict(held), column, start
+        self._scores, self._best = scores, best
+        self._sizes = np.array(sizes)
+        self._owner = np.repeat(np.arange(len(names)), sizes)
+        self._row_start = np.repeat(np.array([start[n] for n in names]), sizes)
+        self._row_size = self._sizes[self._owner]
+        self._seqs = np.concatenate([held[n].seqs for n in names])
+
+    def _learn(self, names: list[str], is_new: np.ndarray) -> None:
+        """Correlate the new rows, a chunk at a time, with every row from the chunk's first on and every old
+        row before it: each new entry of every pair's block is then seen (new against new at most twice)."""
+        every = self._held[names[0]].rows.stacked_after([self._held[n].rows for n in names[1:]])
+        owner = self._owner
+        old_rows = np.flatnonzero(~is_new)
+        for chunk in _chunks(np.flatnonzero(is_new), max(1, self.block_entries // len(owner))):
+            lead = int(chunk[0])
+            others = np.concatenate([old_rows[: np.searchsorted(old_rows, lead)], np.arange(lead, len(owner))])
+            block = correlations(every.take(chunk), every.take(others))
+            self._fold(chunk, owner[others], block, others)
+            self._fold(others, owner[chunk], block.T, chunk)
+
+    def _fold(self, rows: np.ndarray, owners: np.ndarray, block: np.ndarray, columns: np.ndarray) -> None:
+        """Fold a block (global `rows` x `columns`, the columns' origins `owners`, contiguous per origin) into
+        the rows' bests: per origin the highest score, and on a tie the lower row (np.argmax's first)."""
+        starts = np.flatnonzero(np.r_[True, owners[1:] != owners[:-1]])
+        peaks = np.maximum.reduceat(block, starts, axis=1)
+        at_peak = np.where(block == np.repeat(peaks, np.diff(np.r_[starts, owners.size]), axis=1),
+                           np.arange(owners.size), owners.size)
+        found = columns[np.minimum.reduceat(at_peak, starts, axis=1)]
+        cells = np.ix_(rows, owners[starts])
+        held_scores, held_best = self._scores[cells], self._best[cells]
+        better = (peaks > held_scores) | ((peaks == held_scores) & (found < held_best))
+        self._scores[cells] = np.where(better, peaks, held_scores)
+        self._best[cells] = np.where(better, found, held_best)
+
+    def _same_as_last(self, pair: tuple[str, str], seqs_a: np.ndarray, seqs_b: np.ndarray) -> bool:
+        """Whether these candidate seqs equal the pair's previous ones, with neither origin relearnt since."""
+        generations = (self._generation.get(pair[0], 0), self._generation.get(pair[1], 0))
+        last = self._last.get(pair)
+        self._last[pair] = (*generations, seqs_a, seqs_b)
+        return (last is not None and last[:2] == generations and np.array_equal(last[2], seqs_a)
+                and np.array_equal(last[3], seqs_b))
+
+
+def _chunks(rows: np.ndarray, step: int) -> Iterator[np.ndarray]:
+    """`rows` in consecutive pieces of at most `step`."""
+    for first in range(0, rows.size, step):
+        yield rows[first:first + step]

@@ -1,0 +1,132 @@
+"""The candidate cache gives exactly candidates_from_scores on each pair's whole block, however rows arrive."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drone_agent.mapping.candidate_cache import CandidateCache
+from drone_agent.mapping.correlation import correlations
+from drone_agent.mapping.global_map import OriginSet
+from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.matching import candidates_from_scores
+from drone_agent.mapping.synthetic import random_histograms
+
+THRESHOLDS = (-1.0, 0.0, 0.3, 0.6)
+
+
+def tied_landmarks(seed: int, origins: int = 4, per_origin: int = 14) -> list[MapLandmark]:
+    """Landmarks whose histograms come from a pool of 6 (exact ties within and across origins), some flat
+    (correlation 0 with everything, ties again), with seqs scattered so late ones land in the middle."""
+    rng = np.random.default_rng(seed)
+    pool = np.concatenate([random_histograms(rng, 6), np.full((1, 512), 3, dtype=np.uint8)])
+    landmarks = []
+    for k in range(origins):
+        for seq in rng.choice(200, size=per_origin, replace=False).tolist():
+            position = rng.uniform(-50.0, 50.0, 3)
+            landmarks.append(MapLandmark(f"o{k}", seq, position, pool[int(rng.integers(len(pool)))]))
+    return landmarks
+
+
+def held_sets(landmarks: list[MapLandmark], limit: int | None = None) -> dict[str, OriginSet]:
+    names = sorted({lm.origin for lm in landmarks})
+    return {name: OriginSet.of(name, [lm for lm in landmarks if lm.origin == name], limit) for name in names}
+
+
+def assert_exact(cache: CandidateCache, sets: dict[str, OriginSet]) -> None:
+    """Every pair, asked from either side, equals candidates_from_scores on its whole block (index order too)."""
+    names = sorted(sets)
+    for mutual in (False, True):
+        for threshold in THRESHOLDS:
+            for origin in names:
+                others = [name for name in names if name != origin]
+                for first, second, found, _ in cache.pairs_of(origin, others, threshold, mutual):
+                    block = correlations(sets[first].rows, sets[second].rows)
+                    expected = candidates_from_scores(block, threshold, 1, mutual)
+                    assert np.array_equal(found.index_a, expected.index_a), (first, second, threshold, mutual)
+                    assert np.array_equal(found.index_b, expected.index_b), (first, second, threshold, mutual)
+                    assert np.array_equal(found.correlation, expected.correlation)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_batches_in_any_order_with_ties_and_seqs_in_the_middle_match_the_whole_blocks(seed: int) -> None:
+    """Odd seeds correlate a few rows at a time (chunks that split an origin's new rows)."""
+    landmarks = tied_landmarks(seed)
+    rng = np.random.default_rng(100 + seed)
+    order = rng.permutation(len(landmarks))
+    cache, held = CandidateCache(block_entries=150 if seed % 2 else 1 << 21), []
+    for chunk in np.array_split(order, 7):
+        held += [landmarks[i] for i in chunk]
+        sets = held_sets(held)
+        cache.refresh(sets)
+        assert_exact(cache, sets)
+
+
+def test_both_sides_of_a_pair_gaining_rows_in_one_refresh_counts_each_entry_right() -> None:
+    landmarks = tied_landmarks(7, origins=2, per_origin=20)
+    early = [lm for lm in landmarks if lm.seq % 3]
+    cache = CandidateCache()
+    cache.refresh(held_sets(early))
+    sets = held_sets(landmarks)  # both origins gain rows, some between their old seqs
+    assert all(len(sets[name].seqs) > len(held_sets(early)[name].seqs) for name in sets)
+    cache.refresh(sets)
+    assert_exact(cache, sets)
+
+
+def test_one_row_at_a_time_into_a_large_cache_stays_exact() -> None:
+    """Rows arrive one per refresh, each a chunk of its own: the new-against-old bookkeeping alone."""
+    landmarks = tied_landmarks(8, origins=3, per_origin=10)
+    cache, held = CandidateCache(), landmarks[:5]
+    cache.refresh(held_sets(held))
+    for landmark in landmarks[5:]:
+        held.append(landmark)
+        cache.refresh(held_sets(held))
+    assert_exact(cache, held_sets(held))
+
+
+def test_an_origin_over_the_cap_whose_kept_rows_change_is_relearnt_exactly() -> None:
+    landmarks = tied_landmarks(9, per_origin=12)
+    o1 = sorted((lm for lm in landmarks if lm.origin == "o1"), key=lambda lm: lm.seq)
+    late = o1[:3]  # the lowest seqs arrive last: each pushes a kept higher seq out of the cap
+    held = [lm for lm in landmarks if lm not in late]
+    cache = CandidateCache()
+    cache.refresh(held_sets(held, limit=8))
+    for landmark in late:
+        held.append(landmark)
+        sets = held_sets(held, limit=8)
+        assert len(sets["o1"].seqs) == 8 and landmark.seq in sets["o1"].seqs
+        cache.refresh(sets)
+        assert_exact(cache, sets)
+
+
+def test_a_rewritten_row_is_relearnt_and_its_pairs_are_not_reported_the_same() -> None:
+    landmarks = tied_landmarks(10, origins=3)
+    cache = CandidateCache()
+    sets = held_sets(landmarks)
+    cache.refresh(sets)
+    first = {(a, b): found for a, b, found, _ in cache.pairs_of("o0", ["o1", "o2"], 0.0, False)}
+    again = list(cache.pairs_of("o0", ["o1", "o2"], 0.0, False))
+    assert all(same for *_, same in again)
+    assert all(np.array_equal(found.index_a, first[(a, b)].index_a) for a, b, found, _ in again)
+    target = next(lm for lm in landmarks if lm.origin == "o0")
+    moved = MapLandmark("o0", target.seq, target.position + 5.0, target.histogram)  # same histogram, moved
+    rewritten = [moved if lm is target else lm for lm in landmarks]
+    sets = held_sets(rewritten)
+    cache.refresh(sets)
+    after = list(cache.pairs_of("o0", ["o1", "o2"], 0.0, False))
+    assert not any(same for *_, same in after)  # same candidates, but what RANSAC sees moved
+    assert_exact(cache, sets)
+
+
+def test_same_is_false_exactly_when_the_candidate_landmarks_changed() -> None:
+    landmarks = tied_landmarks(11, origins=2, per_origin=10)
+    cache = CandidateCache()
+    cache.refresh(held_sets(landmarks))
+    list(cache.pairs_of("o0", ["o1"], 0.6, False))
+    stranger = MapLandmark("o1", 500, np.zeros(3), np.full(512, 9, dtype=np.uint8))  # flat: correlates 0
+    cache.refresh(held_sets(landmarks + [stranger]))
+    (_, _, _, same), = cache.pairs_of("o0", ["o1"], 0.6, False)
+    assert same
+    echo = MapLandmark("o1", 201, np.ones(3), landmarks[0].histogram)  # a copy of an o0 row: correlation 1
+    cache.refresh(held_sets(landmarks + [stranger, echo]))
+    (_, _, found, same), = cache.pairs_of("o0", ["o1"], 0.6, False)
+    assert not same and len(found) >= 1
