@@ -98,35 +98,35 @@ def test_an_origin_over_the_cap_whose_kept_rows_change_is_relearnt_exactly() -> 
         assert_exact(cache, sets)
 
 
-def test_a_rewritten_row_is_relearnt_and_its_pairs_are_not_reported_the_same() -> None:
+def test_a_rewritten_row_is_relearnt_and_its_pairs_get_new_versions() -> None:
     landmarks = tied_landmarks(10, origins=3)
     cache = CandidateCache()
     sets = held_sets(landmarks)
     cache.refresh(sets)
-    first = {(a, b): found for a, b, found, _ in cache.pairs_of("o0", ["o1", "o2"], 0.0, False)}
+    first = {(a, b): (found, version) for a, b, found, version in cache.pairs_of("o0", ["o1", "o2"], 0.0, False)}
     again = list(cache.pairs_of("o0", ["o1", "o2"], 0.0, False))
-    assert all(same for *_, same in again)
-    assert all(np.array_equal(found.index_a, first[(a, b)].index_a) for a, b, found, _ in again)
+    assert all(version == first[(a, b)][1] for a, b, _, version in again)
+    assert all(np.array_equal(found.index_a, first[(a, b)][0].index_a) for a, b, found, _ in again)
     target = next(lm for lm in landmarks if lm.origin == "o0")
     moved = MapLandmark("o0", target.seq, target.position + 5.0, target.histogram)  # same histogram, moved
-    rewritten = [moved if lm is target else lm for lm in landmarks]
-    sets = held_sets(rewritten)
+    sets = held_sets([moved if lm is target else lm for lm in landmarks])
     cache.refresh(sets)
     after = list(cache.pairs_of("o0", ["o1", "o2"], 0.0, False))
-    assert not any(same for *_, same in after)  # same candidates, but what RANSAC sees moved
+    assert all(version != first[(a, b)][1] for a, b, _, version in after)  # what RANSAC sees moved
+    assert all(np.array_equal(found.index_b, first[(a, b)][0].index_b) for a, b, found, _ in after)
     assert_exact(cache, sets)
 
 
-def test_same_is_false_exactly_when_the_candidate_landmarks_changed() -> None:
+def test_a_version_changes_exactly_when_the_candidate_landmarks_change() -> None:
     landmarks = tied_landmarks(11, origins=2, per_origin=10)
     cache = CandidateCache()
     cache.refresh(held_sets(landmarks))
-    list(cache.pairs_of("o0", ["o1"], 0.6, False))
+    (_, _, _, version), = cache.pairs_of("o0", ["o1"], 0.6, False)
     stranger = MapLandmark("o1", 500, np.zeros(3), np.full(512, 9, dtype=np.uint8))  # flat: correlates 0
     cache.refresh(held_sets(landmarks + [stranger]))
-    (_, _, _, same), = cache.pairs_of("o0", ["o1"], 0.6, False)
-    assert same
+    (_, _, _, unchanged), = cache.pairs_of("o1", ["o0"], 0.6, False)  # asked from the other side
+    assert unchanged == version
     echo = MapLandmark("o1", 201, np.ones(3), landmarks[0].histogram)  # a copy of an o0 row: correlation 1
     cache.refresh(held_sets(landmarks + [stranger, echo]))
-    (_, _, found, same), = cache.pairs_of("o0", ["o1"], 0.6, False)
-    assert not same and len(found) >= 1
+    (_, _, found, changed), = cache.pairs_of("o0", ["o1"], 0.6, False)
+    assert changed != version and len(found) >= 1

@@ -49,7 +49,8 @@ class CandidateCache:
         self._best = np.zeros((0, 0), dtype=np.int64)
         self._sizes = self._owner = self._row_start = self._row_size = self._seqs = np.zeros(0, dtype=np.int64)
         self._generation: dict[str, int] = {}  # bumped when an origin's rows are relearnt from scratch
-        self._last: dict[tuple[str, str], tuple[int, int, np.ndarray, np.ndarray]] = {}
+        self._last: dict[tuple[str, str], tuple[bytes, int, int, np.ndarray, np.ndarray]] = {}
+        self._versions = 0
 
     def refresh(self, held: Mapping[str, HeldOrigin]) -> None:
         """Bring every best up to date with `held`; rows that were there before (same seq, histogram and
@@ -66,9 +67,10 @@ class CandidateCache:
         self._learn(names, np.concatenate([fresh[name] for name in names]))
 
     def pairs_of(self, origin: str, others: list[str], min_correlation: float,
-                 mutual: bool) -> Iterator[tuple[str, str, Candidates, bool]]:
-        """(first, second, candidates, same landmarks as when last asked) of `origin` with each of `others`
-        (sorted), the candidates as candidates_from_scores(first x second block, min_correlation, 1, mutual)."""
+                 mutual: bool) -> Iterator[tuple[str, str, Candidates, bytes]]:
+        """(first, second, candidates, version) of `origin` with each of `others` (sorted): the candidates as
+        candidates_from_scores(first x second block, min_correlation, 1, mutual) finds them, and a version
+        that stays while they are the same landmarks (and neither origin was relearnt), new otherwise."""
         if not others:
             return
         start, size, column = self._start[origin], len(self._held[origin].seqs), self._column[origin]
@@ -101,8 +103,8 @@ class CandidateCache:
         for k, other in enumerate(others):
             pair = (origin, other) if origin < other else (other, origin)
             part = slice(bounds[k], bounds[k + 1])
-            same = self._same_as_last(pair, first_seqs[part], second_seqs[part])
-            yield *pair, Candidates(first_local[part], second_local[part], scores[part]), same
+            version = self._version(pair, first_seqs[part], second_seqs[part])
+            yield *pair, Candidates(first_local[part], second_local[part], scores[part]), version
 
     def _new_rows(self, name: str, now: HeldOrigin) -> np.ndarray:
         """True for each of `now`'s rows the cache has not seen; all True when an old row changed or went."""
@@ -172,13 +174,18 @@ class CandidateCache:
         self._scores[cells] = np.where(better, peaks, held_scores)
         self._best[cells] = np.where(better, found, held_best)
 
-    def _same_as_last(self, pair: tuple[str, str], seqs_a: np.ndarray, seqs_b: np.ndarray) -> bool:
-        """Whether these candidate seqs equal the pair's previous ones, with neither origin relearnt since."""
+    def _version(self, pair: tuple[str, str], seqs_a: np.ndarray, seqs_b: np.ndarray) -> bytes:
+        """The pair's last version if these candidate seqs are its last ones, with neither origin relearnt
+        since; else a version never given before (a serial: cheaper than hashing what changed)."""
         generations = (self._generation.get(pair[0], 0), self._generation.get(pair[1], 0))
         last = self._last.get(pair)
-        self._last[pair] = (*generations, seqs_a, seqs_b)
-        return (last is not None and last[:2] == generations and np.array_equal(last[2], seqs_a)
-                and np.array_equal(last[3], seqs_b))
+        if (last is not None and last[1:3] == generations and np.array_equal(last[3], seqs_a)
+                and np.array_equal(last[4], seqs_b)):
+            return last[0]
+        self._versions += 1
+        version = self._versions.to_bytes(16, "big")
+        self._last[pair] = (version, *generations, seqs_a, seqs_b)
+        return version
 
 
 def _chunks(rows: np.ndarray, step: int) -> Iterator[np.ndarray]:

@@ -129,8 +129,8 @@ def align_pair(first: OriginSet, second: OriginSet, params: MappingParams) -> Pa
 def _candidate_key(first: OriginSet, second: OriginSet, index_a: np.ndarray, index_b: np.ndarray) -> bytes:
     """Fingerprint of exactly what RANSAC sees for a pair: the matched positions, in order."""
     digest = hashlib.blake2b(f"{first.origin}\x00{second.origin}".encode(), digest_size=16)
-    for part in (first.positions[index_a], second.positions[index_b]):
-        digest.update(np.ascontiguousarray(part).tobytes())
+    digest.update(first.positions[index_a])  # fancy indexing gives a C-contiguous copy: hashed as its bytes
+    digest.update(second.positions[index_b])
     return digest.digest()
 
 
@@ -304,8 +304,8 @@ class GlobalMapBuilder:
             self._cache.refresh(self._origin_sets)
         for origin in sorted(dirty):
             stale = [other for other in names if other != origin and self._is_stale(origin, other)]
-            for first, second, candidates, same in self._candidates(origin, stale):
-                self._realign(first, second, candidates, same)
+            for first, second, candidates, key in self._candidates(origin, stale):
+                self._realign(first, second, candidates, key)
                 hinted.discard((first, second))
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
@@ -320,8 +320,9 @@ class GlobalMapBuilder:
         return cached is None or cached.fingerprints != (self._origin_sets[first].fingerprint,
                                                          self._origin_sets[second].fingerprint)
 
-    def _candidates(self, origin: str, others: list[str]) -> Iterator[tuple[str, str, Candidates, bool]]:
-        """Each (first, second, candidates, same landmarks as last time) of `origin` with each of `others`."""
+    def _candidates(self, origin: str, others: list[str]) -> Iterator[tuple[str, str, Candidates, bytes]]:
+        """Each (first, second, candidates, key) of `origin` with each of `others`; equal keys of a pair mean
+        RANSAC would see the same (the cache's versions, or a hash of the matched positions)."""
         params = self.params
         if self._cache is not None:
             yield from self._cache.pairs_of(origin, others, params.min_correlation, params.mutual)
@@ -333,19 +334,18 @@ class GlobalMapBuilder:
         for other, start, end in zip(others, [0, *ends[:-1]], ends):
             scores = block[:, start:end] if origin < other else block[:, start:end].T
             first, second = (origin, other) if origin < other else (other, origin)
-            yield first, second, candidates_from_scores(scores, params.min_correlation, params.top_k,
-                                                        params.mutual), False
+            candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
+            yield first, second, candidates, _candidate_key(self._origin_sets[first], self._origin_sets[second],
+                                                            candidates.index_a, candidates.index_b)
 
-    def _realign(self, a: str, b: str, candidates: Candidates, same: bool) -> None:
-        """The pair's outcome from its candidates; `same` (as last time) keeps the cached fingerprint."""
+    def _realign(self, a: str, b: str, candidates: Candidates, key: bytes) -> None:
+        """The pair's outcome from its candidates; RANSAC reruns only if `key` differs from the cached one."""
         self.pairs_recomputed += 1
         first, second = self._origin_sets[a], self._origin_sets[b]
-        previous = self._pairs.get((a, b))
-        key = (previous.candidate_key if same and previous is not None
-               else _candidate_key(first, second, candidates.index_a, candidates.index_b))
         if self.searcher is None:
-            outcome = align_candidates(first, second, candidates, key, self.params, previous)
-            self.pairs_realigned += int(previous is None or previous.candidate_key != key)
+            cached = self._pairs.get((a, b))
+            outcome = align_candidates(first, second, candidates, key, self.params, cached)
+            self.pairs_realigned += int(cached is None or cached.candidate_key != key)
             self._pairs[(a, b)] = outcome
             return
         if self.searcher in (a, b):
