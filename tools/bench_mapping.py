@@ -7,6 +7,10 @@ Prints (one core, OPENBLAS_NUM_THREADS=1, all in the same run):
   with --pairs-from (e.g. landmarks collected from a 50-drone simulation);
 - the swarm case (--swarm 50x40): one full build against the per-pair baseline (each pair its own
   correlation product and RANSAC), and the incremental rebuild after one new descriptor;
+- the agent's rebuild (hint mode, its settings) after one new descriptor per origin, on the swarm case
+  or the --pairs-from set: candidate cache (only new rows correlated) against whole blocks re-correlated
+  for every changed pair (GlobalMapBuilder(whole_blocks=True), the baseline), both checked to give the
+  same map;
 - one new descriptor against 10,000 held ones: HeldDescriptors (held rows normalised once, bin-major,
   only the query's used bins read), the plain dense product, and a loop of
   cv2.compareHist(..., HISTCMP_CORREL) over the same pairs; ratios against the loop;
@@ -419,13 +423,48 @@ def bench_swarm(origins: int, per_origin: int, repeats: int) -> None:
           f"vs full build {full:.0f} ms: {full / incremental:.0f}x faster")
 
 
+def bench_cached_rebuild(landmarks: list[MapLandmark], source: str, repeats: int) -> None:
+    """The agent's rebuild after one new descriptor per origin (its settings, hint mode as the smallest
+    origin): the candidate cache against whole blocks, CPU time of each build, interleaved."""
+    params = mapping_params(MappingSection())
+    by_origin: dict[str, list[MapLandmark]] = {}
+    for landmark in sorted(landmarks, key=lambda lm: (lm.origin, lm.seq)):
+        by_origin.setdefault(landmark.origin, []).append(landmark)
+    steps = max(1, repeats)
+    if len(by_origin) < 2 or min(len(held) for held in by_origin.values()) <= steps:
+        print(f"cached rebuild: {source} needs two origins with more than {steps} descriptors each")
+        return
+    searcher = min(by_origin)
+    builders = {name: GlobalMapBuilder(params, searcher=searcher, whole_blocks=name == "whole")
+                for name in ("cache", "whole")}
+    for builder in builders.values():
+        builder.add(lm for held in by_origin.values() for lm in held[:-steps])
+        builder.build()
+    spent: dict[str, list[float]] = {name: [] for name in builders}
+    agreed = 0
+    for step in range(steps, 0, -1):
+        maps = {}
+        for name, builder in builders.items():
+            builder.add([held[-step] for held in by_origin.values()])
+            start = time.process_time()
+            maps[name] = builder.build()
+            spent[name].append((time.process_time() - start) * 1e3)
+        agreed += maps["cache"].canonical == maps["whole"].canonical
+    cache, whole = statistics.median(spent["cache"]), statistics.median(spent["whole"])
+    print(f"cached rebuild after 1 new descriptor per origin, {len(by_origin)} origins ({len(landmarks)} descriptors) "
+          f"of {source}, hint mode as {searcher}: {cache:.0f} ms CPU vs whole blocks {whole:.0f} ms: "
+          f"{whole / cache:.1f}x ({builders['cache'].pairs_recomputed} pairs re-matched, "
+          f"{builders['cache'].pairs_realigned} re-RANSAC'd); same map in {agreed} of {steps} builds")
+
+
 def main(held: int, origin_counts: list[int], repeats: int, swarm: tuple[int, int], pairs_from: str | None) -> None:
     cv2.setNumThreads(1)
     if pairs_from is None:
-        bench_pairwise(survey_landmarks(swarm[0], per_origin=swarm[1]), f"the swarm case {swarm[0]}x{swarm[1]}",
-                       repeats)
+        landmarks, source = survey_landmarks(swarm[0], per_origin=swarm[1]), f"the swarm case {swarm[0]}x{swarm[1]}"
     else:
-        bench_pairwise(load_landmarks(pairs_from), pairs_from, repeats)
+        landmarks, source = load_landmarks(pairs_from), pairs_from
+    bench_pairwise(landmarks, source, repeats)
+    bench_cached_rebuild(landmarks, source, repeats)
     bench_swarm(*swarm, repeats)
     bench_matching(held, repeats)
     bench_rebuild(origin_counts)
