@@ -110,7 +110,7 @@ def test_twenty_arrival_orders_give_one_hash_one_shot_and_incremental() -> None:
 
 def test_incremental_add_recomputes_only_pairs_touching_the_changed_origin() -> None:
     windows = [(0, 300), (200, 500), (400, 700), (600, 900), (750, 1000)]
-    _, truths, landmarks = strip_scene(13, windows)
+    _, _, landmarks = strip_scene(13, windows)
     late = [lm for lm in landmarks if lm.origin == "o2" and lm.seq == 20]
     builder = GlobalMapBuilder()
     builder.add([lm for lm in landmarks if lm not in late])

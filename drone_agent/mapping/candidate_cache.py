@@ -68,7 +68,7 @@ class CandidateCache:
 
     def pairs_of(self, origin: str, others: list[str], min_correlation: float,
                  mutual: bool) -> Iterator[tuple[str, str, Candidates, bytes]]:
-        """(first, second, candidates, version) of `origin` with each of `others` (sorted): the candidates as
+        """(first, second, candidates, version) of `origin` with each of `others`: the candidates as
         candidates_from_scores(first x second block, min_correlation, 1, mutual) finds them, and a version
         that stays while they are the same landmarks (and neither origin was relearnt), new otherwise."""
         if not others:

@@ -25,13 +25,13 @@ import numpy as np
 from drone_agent.mapping.candidate_cache import CandidateCache
 from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.frame_graph import Edge, OriginFrame
-from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hint
 from drone_agent.mapping.fusion import (
     FusedLandmark,
     MatchedPair,
     PlacedOrigin,
     fuse_landmarks,
 )
+from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hint
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.matching import Candidates, candidates_from_scores
 from drone_agent.mapping.params import MappingParams
