@@ -19,7 +19,7 @@ from drone_agent.mapping.correlation import HistogramRows, correlations
 from drone_agent.mapping.matching import Candidates
 
 NOWHERE = -1  # the row of "no best yet"; its score is -inf, below any correlation
-BLOCK_ENTRIES = 1 << 21  # scores correlated at once: bounds the scratch (a few arrays of 16 MiB)
+BLOCK_ENTRIES = 1 << 18  # scores correlated at once: bounds the scratch (a few arrays of 2 MiB)
 
 
 class HeldOrigin(Protocol):
