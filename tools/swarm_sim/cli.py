@@ -88,7 +88,11 @@ def busy_ports(run: RunFile, scenario: Scenario) -> list[str]:
 
 
 def _free(port: int, kind: socket.SocketKind) -> bool:
+    """True if `port` can be bound; a TCP port whose last run only left TIME_WAIT connections counts as
+    free (SO_REUSEADDR, as Zenoh's listeners bind), one with a listener does not."""
     with socket.socket(socket.AF_INET, kind) as probe:
+        if kind == socket.SOCK_STREAM:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             probe.bind(("127.0.0.1", port))
         except OSError:
