@@ -22,6 +22,7 @@ from drone_agent.mapping.ransac import (
 )
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
+from tools.bench_mapping import baseline_false_alarms
 
 WRONG_SHARE = 0.6
 
@@ -217,24 +218,12 @@ def test_matches_bunched_in_a_corner_pin_no_heading_and_are_refused() -> None:
         assert result.reason == ("accepted" if accepted else "ill_conditioned")
 
 
-def term_by_term_false_alarms(candidates: int, inliers: int, sample: int, chance: float) -> float:
-    """The a contrario count as first written: one math.lgamma per term, summed in order."""
-    trials, needed = candidates - sample, inliers - sample
-    if needed <= 0 or chance >= 1.0:
-        return float(math.comb(candidates, sample))
-    log_p, log_q = math.log(chance), math.log1p(-chance)
-    terms = [math.lgamma(trials + 1) - math.lgamma(i + 1) - math.lgamma(trials - i + 1) + i * log_p
-             + (trials - i) * log_q for i in range(needed, min(trials, needed + 400) + 1)]
-    peak = max(terms)
-    return math.comb(candidates, sample) * math.exp(peak + math.log(sum(math.exp(t - peak) for t in terms)))
-
-
 def test_false_alarms_from_the_table_equal_the_term_by_term_sum_exactly() -> None:
     for candidates in (4, 50, 121, 255, 256, 257, 900, 3000):
         for inliers in sorted({min(k, candidates) for k in (2, 3, 4, 7, candidates // 3, candidates)}):
             for chance in (1e-6, 0.003, 0.05, 0.4, 0.999):
                 for sample in (2, 3):
-                    expected = term_by_term_false_alarms(candidates, inliers, sample, chance)
+                    expected = baseline_false_alarms(candidates, inliers, sample, chance)  # as first written
                     assert false_alarms(candidates, inliers, sample, chance) == expected
 
 
