@@ -313,22 +313,32 @@ def held_blobs(state_dir: Path) -> dict[tuple[str, int], bytes]:
 
 
 def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
-    """The global-map hash of a set of descriptors, built here in one go with the default mapping
-    settings: the agents' maps are a pure function of the set they hold, however it arrived."""
+    """The global-map hash of a set of records (descriptors and pair hints), built here in one go with
+    the default mapping settings, as an observer that searches nothing: the agents' maps are a pure
+    function of the set they hold, however it arrived."""
     from drone_agent.mapping import GlobalMapBuilder
     from drone_agent.runtime.config import MappingSection
-    from drone_agent.runtime.map_service import mapping_params, to_map_landmark
+    from drone_agent.runtime.map_service import mapping_params, to_map_hint, to_map_landmark
 
-    builder = GlobalMapBuilder(mapping_params(MappingSection()))
-    landmarks = []
+    builder = GlobalMapBuilder(mapping_params(MappingSection()), searcher="observer")
+    landmarks, hints = [], []
     for (origin, seq), blob in sorted(blobs.items()):
-        descriptor = codec.decode(blob, key, swarm=SWARM, keyexpr=f"swarm/{SWARM}/lm/{origin}/{seq}")
-        assert isinstance(descriptor, models.LandmarkDescriptor)
-        landmark = to_map_landmark(descriptor)
+        record = codec.decode(blob, key, swarm=SWARM, keyexpr=f"swarm/{SWARM}/lm/{origin}/{seq}")
+        if isinstance(record, models.PairHint):
+            hints.append(to_map_hint(record))
+            continue
+        assert isinstance(record, models.LandmarkDescriptor)
+        landmark = to_map_landmark(record)
         assert landmark is not None
         landmarks.append(landmark)
     builder.add(landmarks)
+    builder.add_hints(hints)
     return builder.build().digest
+
+
+def landmark_count(blobs: dict[tuple[str, int], bytes], key: bytes) -> int:
+    """How many of a set of records are landmark descriptors (the rest are pair hints)."""
+    return sum(isinstance(codec.decode(blob, key, swarm=SWARM), models.LandmarkDescriptor) for blob in blobs.values())
 
 
 def holds(state_dir: Path, count: int) -> bool:

@@ -15,6 +15,7 @@ from agent_harness import (
     Operator,
     describe,
     expected_hash,
+    landmark_count,
     free_port,
     held_blobs,
     record_fleet,
@@ -48,15 +49,15 @@ def make_agents(names: list[str], fleet: dict[str, Path], home: Path, key_file: 
 
 
 def check_state(agents: list[AgentProcess], key: bytes) -> dict[tuple[str, int], bytes]:
-    """Every agent's SQLite state holds the same landmarks, byte for byte, every one decodable."""
+    """Every agent's SQLite state holds the same records, byte for byte, every one decodable."""
     held = {agent.name: held_blobs(agent.state_dir) for agent in agents}
     first = held[agents[0].name]
     for name, blobs in held.items():
         assert blobs == first, f"{name} holds {sorted(set(blobs) ^ set(first))} differently"
     for (origin, seq), blob in first.items():
-        descriptor = codec.decode(blob, key, swarm="itest", keyexpr=f"swarm/itest/lm/{origin}/{seq}")
-        assert isinstance(descriptor, models.LandmarkDescriptor)
-        assert (descriptor.origin, descriptor.seq) == (origin, seq)
+        record = codec.decode(blob, key, swarm="itest", keyexpr=f"swarm/itest/lm/{origin}/{seq}")
+        assert isinstance(record, (models.LandmarkDescriptor, models.PairHint))
+        assert (record.origin, record.seq) == (origin, seq)
     for agent in agents:  # each origin's seqs are dense from 0: no gap, no reuse
         seqs = sorted(seq for origin, seq in first if origin == agent.name)
         assert seqs == list(range(len(seqs)))
@@ -150,7 +151,7 @@ def test_three_agents_converge_a_late_joiner_catches_up_and_sigterm_flushes_stat
     for agent in agents:
         assert "agent stopped" in agent.log_text()
     final = check_state(agents, key)
-    assert len(final) == sum(s.own_landmarks for s in everyone.values())
+    assert landmark_count(final, key) == sum(s.own_landmarks for s in everyone.values())
     assert everyone["d000"].map_hash == expected_hash(final, key)
 
 
@@ -171,24 +172,28 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
             victim.kill9()
             before = held_blobs(victim.state_dir)
             own_before = {k: v for k, v in before.items() if k[0] == "d001"}
-            assert len(own_before) >= 3  # committed before published: at least what its status showed
+            landmarks_before = landmark_count(own_before, key)
+            assert landmarks_before >= 3  # committed before published: at least what its status showed
 
             victim.extra = {}  # the restarted drone replays its flight again, flat out
             victim.start()
             statuses = settle(operator, agents)
-            assert statuses["d001"].own_landmarks > len(own_before), describe(statuses)
+            assert statuses["d001"].own_landmarks > landmarks_before, describe(statuses)
         for agent in agents:
             assert agent.terminate() == 0, agent.log_text()[-2000:]
     after = check_state(agents, key)
-    for seq_key, blob in own_before.items():  # every landmark published before the crash, unchanged
+    for seq_key, blob in own_before.items():  # every record published before the crash, unchanged
         assert after[seq_key] == blob
-    assert len(after) == sum(s.own_landmarks for s in statuses.values())
+    assert landmark_count(after, key) == sum(s.own_landmarks for s in statuses.values())
     assert statuses["d000"].map_hash == expected_hash(after, key)
-    new_own = [blob for (origin, seq), blob in after.items() if origin == "d001" and (origin, seq) not in own_before]
+    new_own = [blob for (origin, seq), blob in after.items() if origin == "d001" and (origin, seq) not in own_before
+               and isinstance(codec.decode(blob, key, swarm="itest"), models.LandmarkDescriptor)]
     assert new_own, "the restarted agent published nothing new"
     # places mapped before the crash are not published again under new seqs
-    assert duplicates(descriptors(new_own, key), descriptors(list(own_before.values()), key)) == 0
-    restored = f"agent started id=d001 swarm=itest own={len(own_before)} "
+    old_own = [blob for blob in own_before.values()
+               if isinstance(codec.decode(blob, key, swarm="itest"), models.LandmarkDescriptor)]
+    assert duplicates(descriptors(new_own, key), descriptors(old_own, key)) == 0
+    restored = f"agent started id=d001 swarm=itest own={landmarks_before} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered
 
 
@@ -216,4 +221,4 @@ def test_the_swarm_outlives_its_seed_a_joiner_gets_the_dead_seeds_landmarks_and_
         for agent in agents:
             assert agent.terminate() == 0, agent.log_text()[-2000:]
     final = check_state(agents, key)
-    assert len(final) == sum(s.own_landmarks for s in everyone.values())
+    assert landmark_count(final, key) == sum(s.own_landmarks for s in everyone.values())

@@ -108,8 +108,6 @@ class Agent:
                               config.mapping.build_share, self._map_built, self._hint_found)
         self.own_landmarks = 0
         self.peer_landmarks = 0
-        self.own_hints = 0
-        self.peer_hints = 0
         self._key = b""
         self._store: StateStore | None = None
         self._driver: GossipDriver | None = None
@@ -193,18 +191,21 @@ class Agent:
         """Everything held before a restart goes back into gossip and the map, nothing re-published."""
         for held in store.all_landmarks():
             try:
-                descriptor = codec.decode(held.blob, self._key, swarm=self.swarm,
-                                          keyexpr=landmark_key(self.swarm, held.origin, held.seq))
+                record = codec.decode(held.blob, self._key, swarm=self.swarm,
+                                      keyexpr=landmark_key(self.swarm, held.origin, held.seq))
             except ProtocolError as error:
-                log.error("state holds an unreadable landmark %s/%d: %s", held.origin, held.seq, error)
+                log.error("state holds an unreadable record %s/%d: %s", held.origin, held.seq, error)
                 continue
-            assert isinstance(descriptor, models.LandmarkDescriptor)
             core.restore(held.origin, held.seq, held.blob)
-            self.map.add(descriptor)
+            if isinstance(record, models.PairHint):
+                self.map.add_hint(record)
+                continue
+            assert isinstance(record, models.LandmarkDescriptor)
+            self.map.add(record)
             if held.origin == self.id:
                 self.own_landmarks += 1
-                if descriptor.scheme == self.pipeline.scheme:  # histograms of another scheme don't compare
-                    self.pipeline.remember(np.frombuffer(descriptor.histogram, dtype=np.uint8), descriptor.position)
+                if record.scheme == self.pipeline.scheme:  # histograms of another scheme don't compare
+                    self.pipeline.remember(np.frombuffer(record.histogram, dtype=np.uint8), record.position)
             else:
                 self.peer_landmarks += 1
 
@@ -294,7 +295,6 @@ class Agent:
             lambda seq: models.PairHint(origin=self.id, seq=seq, a=pair[0], b=pair[1], matches=matches), None)
         assert isinstance(hint, models.PairHint)
         self.map.add_hint(hint)
-        self.own_hints += 1
         log.info("pair hint origin=%s seq=%d pair=%s/%s matches=%d", self.id, hint.seq, pair[0], pair[1], len(matches))
 
     async def _settle(self) -> None:
@@ -311,7 +311,6 @@ class Agent:
         self._pending_peers.append(HeldLandmark(record.origin, record.seq, received.payload))
         if isinstance(record, models.PairHint):
             self.map.add_hint(record)
-            self.peer_hints += 1
             return
         self.map.add(record)
         self.peer_landmarks += 1
