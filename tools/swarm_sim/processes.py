@@ -65,11 +65,6 @@ class DroneProcess:
             self.exit_codes.append(self.process.wait())
             self.process = None
 
-    def terminate(self, timeout_s: float = 15.0) -> int | None:
-        """SIGTERM and wait; SIGKILL if it does not stop in time. The exit code (None if never started)."""
-        self.ask_to_stop()
-        return self.wait_stopped(time.monotonic() + timeout_s)
-
     def ask_to_stop(self) -> None:
         """SIGTERM (its CPU so far is booked first), without waiting: many drones stop side by side."""
         if self.alive and self.process is not None:
