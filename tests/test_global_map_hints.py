@@ -8,6 +8,7 @@ from drone_agent.mapping.hints import NO_HINT, PENDING, PairHint
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.synthetic import observe, random_pose, random_world
+from protocol.models import MAX_HINT_MATCHES
 
 WINDOWS = [(0, 300), (200, 500), (400, 700), (100, 400)]
 
@@ -23,12 +24,20 @@ def strip_landmarks(seed: int = 11) -> list[MapLandmark]:
     return landmarks
 
 
+def found_by(searcher: str, landmarks: list[MapLandmark], pair: tuple[str, str]) -> tuple[tuple[int, int], ...]:
+    """The matches `searcher`'s own search finds for `pair` over these landmarks."""
+    builder = GlobalMapBuilder(searcher=searcher)
+    builder.add(landmarks)
+    builder.build()
+    return builder.findings(MAX_HINT_MATCHES)[pair]
+
+
 def gossip_round(builders: dict[str, GlobalMapBuilder], published: list[PairHint]) -> list[PairHint]:
     """Every builder builds; each publishes what its own search found (as an agent would); all take all hints."""
     fresh = []
     for name, builder in builders.items():
         builder.build()
-        for (a, b), matches in builder.findings().items():
+        for (a, b), matches in builder.findings(MAX_HINT_MATCHES).items():
             if matches:
                 fresh.append(PairHint(name, len(published) + len(fresh), a, b, matches))
     for builder in builders.values():
@@ -64,7 +73,7 @@ def test_an_observer_that_searches_nothing_rebuilds_the_same_map_from_the_hints(
     observer = GlobalMapBuilder(searcher="operator")
     observer.add(landmarks)
     observer.add_hints(reversed(hints))
-    assert observer.findings() == {}
+    assert observer.findings(MAX_HINT_MATCHES) == {}
     assert observer.build().digest == builders["o0"].build().digest
 
 
@@ -78,10 +87,7 @@ def test_without_hints_nothing_is_aligned_and_the_reason_says_so() -> None:
 
 def test_a_hint_naming_landmarks_not_held_yet_waits_then_counts() -> None:
     landmarks = strip_landmarks()
-    searcher = GlobalMapBuilder(searcher="o0")
-    searcher.add(landmarks)
-    searcher.build()
-    matches = searcher.findings()[("o0", "o1")]
+    matches = found_by("o0", landmarks, ("o0", "o1"))
     assert matches
     missing = {seq_b for _, seq_b in matches[:1]}
     partial = [lm for lm in landmarks if not (lm.origin == "o1" and lm.seq in missing)]
@@ -108,10 +114,7 @@ def test_a_forged_hint_fails_verification_and_an_outsiders_hint_is_not_taken() -
 
 def test_a_later_hint_of_the_same_publisher_replaces_its_earlier_one_and_an_older_is_ignored() -> None:
     landmarks = strip_landmarks()
-    searcher = GlobalMapBuilder(searcher="o0")
-    searcher.add(landmarks)
-    searcher.build()
-    good = searcher.findings()[("o0", "o1")]
+    good = found_by("o0", landmarks, ("o0", "o1"))
     seqs_1 = sorted(lm.seq for lm in landmarks if lm.origin == "o1")
     bad = tuple(zip([s for s, _ in good], reversed(seqs_1[: len(good)])))
     observer = GlobalMapBuilder(searcher="operator")
@@ -134,7 +137,7 @@ def test_hints_and_landmarks_in_any_order_and_batches_give_the_one_shot_map() ->
             searcher = GlobalMapBuilder(searcher=name)
             searcher.add(held)
             searcher.build()
-            for (a, b), matches in searcher.findings().items():
+            for (a, b), matches in searcher.findings(MAX_HINT_MATCHES).items():
                 if matches:
                     hints.append(PairHint(name, len(hints), a, b, matches))
     assert len(hints) > 8
@@ -163,7 +166,7 @@ def test_the_candidate_cache_gives_the_whole_blocks_map_in_hint_mode_with_the_ag
         searcher = GlobalMapBuilder(params, searcher=name)
         searcher.add(lm for lm in landmarks if lm.seq % 4)
         searcher.build()
-        hints += [PairHint(name, len(hints), a, b, m) for (a, b), m in searcher.findings().items() if m]
+        hints += [PairHint(name, len(hints), a, b, m) for (a, b), m in searcher.findings(MAX_HINT_MATCHES).items() if m]
     assert len(hints) >= 4
     reference = GlobalMapBuilder(params, searcher="o2", whole_blocks=True)
     reference.add(landmarks)
@@ -178,4 +181,4 @@ def test_the_candidate_cache_gives_the_whole_blocks_map_in_hint_mode_with_the_ag
             builder.add_hints(items[i] for i in chunk if isinstance(items[i], PairHint))
             builder.build()
         assert builder.build().canonical == expected.canonical
-        assert builder.findings() == reference.findings()
+        assert builder.findings(MAX_HINT_MATCHES) == reference.findings(MAX_HINT_MATCHES)

@@ -8,7 +8,7 @@ new, so a rebuild costs what arrived, not what is held; other settings correlate
 
 Two ways to find a pair's alignment. With no `searcher`, the builder searches every pair itself. With
 `searcher` set (an agent's own id), it searches only the pairs its own origin is in and reports what
-it found (`findings()`, to publish as hints); every edge of the map, its own included, then comes
+it found (`findings(limit)`, to publish as hints); every edge of the map, its own included, then comes
 from verified hints (`add_hints()`), so every agent holding the same landmarks and hints builds the
 same map while each searches N - 1 pairs instead of N(N - 1)/2.
 """
@@ -43,7 +43,6 @@ ENCODING_VERSION = 1
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 MM = 1000.0
 MICRO = 1_000_000.0
-MAX_HINT_MATCHES = 96  # protocol.models.MAX_HINT_MATCHES (the mapping layer does not import the protocol)
 
 
 @dataclass(frozen=True)
@@ -145,45 +144,46 @@ def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params
 def align_candidates(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
                      params: MappingParams, cached: PairOutcome | None = None) -> PairOutcome:
     """The pair's outcome from its candidates (fingerprinted by `key`); RANSAC only if `cached` saw others."""
+    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
     if cached is not None and cached.candidate_key == key:
-        return _outcome(first, second, candidates, key, cached.stats, cached.inlier_mask)
+        return _outcome(first, second, match, key, cached.stats, cached.inlier_mask)
     rng = np.random.default_rng(pair_seed(first.origin, second.origin))
     result: AlignmentResult = robust_align(first.positions[candidates.index_a],
                                            second.positions[candidates.index_b], params, rng)
-    return _outcome_of(first, second, candidates, key, result)
+    return _outcome_of(first, second, match, key, result)
 
 
-def verify_hints(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
+def verify_hints(first: OriginSet, second: OriginSet, match: MatchedPair, key: bytes,
                  hints: list[PairHint], params: MappingParams) -> PairOutcome:
-    """The pair's outcome from its hints: the verified one with most support (then least RMS) wins."""
+    """The pair's outcome from its hints over its candidates `match`: the verified one with most
+    support (then least RMS) wins."""
     best: AlignmentResult | None = None
     for hint in sorted(hints, key=lambda h: h.publisher):
         result = verify_hint(hint, first.seqs, first.positions, second.seqs, second.positions,
-                             candidates.index_a, candidates.index_b, params)
+                             match.index_a, match.index_b, params)
         if best is None or (result.accepted, result.inliers, -_finite(result.rms_m)) > (
                 best.accepted, best.inliers, -_finite(best.rms_m)):
             best = result
     if best is None:
-        best = AlignmentResult(False, NO_HINT, len(candidates), 0, math.nan, None,
-                               np.zeros(len(candidates), dtype=bool))
-    return _outcome_of(first, second, candidates, key, best)
+        best = AlignmentResult(False, NO_HINT, match.index_a.size, 0, math.nan, None,
+                               np.zeros(match.index_a.size, dtype=bool))
+    return _outcome_of(first, second, match, key, best)
 
 
 def _finite(value: float) -> float:
     return value if math.isfinite(value) else math.inf
 
 
-def _outcome_of(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
+def _outcome_of(first: OriginSet, second: OriginSet, match: MatchedPair, key: bytes,
                 result: AlignmentResult) -> PairOutcome:
     stats = PairStats(first.origin, second.origin, result.accepted, result.reason, result.candidates,
                       result.inliers, result.rms_m, result.transform, result.false_alarms)
-    mask = result.inlier_mask if result.accepted else np.zeros(len(candidates), dtype=bool)
-    return _outcome(first, second, candidates, key, stats, mask)
+    mask = result.inlier_mask if result.accepted else np.zeros(match.index_a.size, dtype=bool)
+    return _outcome(first, second, match, key, stats, mask)
 
 
-def _outcome(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes, stats: PairStats,
+def _outcome(first: OriginSet, second: OriginSet, match: MatchedPair, key: bytes, stats: PairStats,
              mask: np.ndarray) -> PairOutcome:
-    match = MatchedPair(first.origin, second.origin, candidates.index_a, candidates.index_b)
     return PairOutcome(stats, match, (first.fingerprint, second.fingerprint), key, mask)
 
 
@@ -279,13 +279,14 @@ class GlobalMapBuilder:
             taken += 1
         return taken
 
-    def findings(self) -> dict[tuple[str, str], tuple[tuple[int, int], ...]]:
-        """What the searcher's own search found, per pair it is in: the inliers' (seq_a, seq_b), or () if none."""
+    def findings(self, limit: int) -> dict[tuple[str, str], tuple[tuple[int, int], ...]]:
+        """What the searcher's own search found, per pair it is in: at most `limit` of the inliers'
+        (seq_a, seq_b) (the wire's cap on a hint), or () if none."""
         found = {}
         for (a, b), outcome in sorted(self._searched.items()):
             inliers = outcome.inliers
             found[(a, b)] = hint_matches(self._origin_sets[a].seqs[inliers.index_a],
-                                         self._origin_sets[b].seqs[inliers.index_b], MAX_HINT_MATCHES)
+                                         self._origin_sets[b].seqs[inliers.index_b], limit)
         return found
 
     def build(self) -> GlobalMap:
@@ -358,9 +359,8 @@ class GlobalMapBuilder:
         self._pairs[(a, b)] = self._from_hints(a, b, MatchedPair(a, b, candidates.index_a, candidates.index_b), key)
 
     def _from_hints(self, a: str, b: str, match: MatchedPair, key: bytes) -> PairOutcome:
-        candidates = Candidates(match.index_a, match.index_b, np.zeros(match.index_a.size, dtype=np.float32))
         hints = list(self._hints.get((a, b), {}).values())
-        return verify_hints(self._origin_sets[a], self._origin_sets[b], candidates, key, hints, self.params)
+        return verify_hints(self._origin_sets[a], self._origin_sets[b], match, key, hints, self.params)
 
     def _assemble(self, names: list[str]) -> GlobalMap:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}

@@ -215,7 +215,7 @@ class MapService:
         self._builder.add_hints(hints)
         built = self._builder.build()
         wire = snapshot(self.agent, built, self._sigmas, self._full_rotation)
-        findings = self._builder.findings()
+        findings = self._builder.findings(models.MAX_HINT_MATCHES)
         return MapResult(built, wire, self._held, time.perf_counter() - started, time.thread_time() - started_cpu,
                          findings)
 
