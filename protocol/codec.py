@@ -44,6 +44,8 @@ MAX_PAYLOAD_BYTES = max(MAX_BYTES.values())
 MESSAGE_KINDS_OF_KEY: dict[KeyKind, frozenset[MessageKind]] = {
     key: frozenset(kind for kind, carrier in KEY_KIND_OF.items() if carrier is key) for key in set(KEY_KIND_OF.values())
 }
+MAX_BYTES_OF_KEY: dict[KeyKind, int] = {key: max(MAX_BYTES[kind] for kind in kinds)
+                                        for key, kinds in MESSAGE_KINDS_OF_KEY.items()}
 _UNPACK_LIMITS: dict[str, Any] = {
     "use_list": False,
     "raw": False,
@@ -91,8 +93,7 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     """Like decode, but also returns the envelope fields (version, kind, author, MAC)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TypeError(f"payload must be bytes, not {type(data).__name__}")
-    expected_kinds, key_agent, key_seq = _expectations(keyexpr, swarm)
-    cap = MAX_PAYLOAD_BYTES if expected_kinds is None else max(MAX_BYTES[kind] for kind in expected_kinds)
+    expected_kinds, cap, key_agent, key_seq = _expectations(keyexpr, swarm)
     if len(data) > cap:
         raise ProtocolError(Reason.TOO_LARGE, f"{len(data)} bytes; cap is {cap}")
     if len(data) <= MAC_BYTES:
@@ -131,10 +132,12 @@ def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
     return swarm, author, kind, body
 
 
-def _expectations(keyexpr: str | None, swarm: str) -> tuple[frozenset[MessageKind] | None, str | None, int | None]:
-    """What a payload on `keyexpr` must be: its kinds, its author (None for sync queries) and its seq."""
+def _expectations(keyexpr: str | None, swarm: str
+                  ) -> tuple[frozenset[MessageKind] | None, int, str | None, int | None]:
+    """What a payload on `keyexpr` must be: its kinds, its size cap, its author (None for sync queries)
+    and its seq."""
     if keyexpr is None:
-        return None, None, None
+        return None, MAX_PAYLOAD_BYTES, None, None
     parsed = parse_key(keyexpr)
     if parsed.swarm != swarm:
         raise ProtocolError(Reason.WRONG_SWARM, f"key {keyexpr!r} is not of swarm {swarm!r}")
@@ -143,7 +146,7 @@ def _expectations(keyexpr: str | None, swarm: str) -> tuple[frozenset[MessageKin
         raise ProtocolError(Reason.KEY_MISMATCH, f"{parsed.kind.value} keys carry no payload")
     # A sync key names the queryable's owner; the request's author is whoever asks.
     author = None if parsed.kind is KeyKind.SYNC else parsed.agent
-    return kinds, author, parsed.seq
+    return kinds, MAX_BYTES_OF_KEY[parsed.kind], author, parsed.seq
 
 
 def _unpack_envelope(signed: bytes) -> tuple[int, MessageKind, str, str, object]:
