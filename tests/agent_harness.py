@@ -336,9 +336,14 @@ def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
     return builder.build().digest
 
 
+def is_landmark(blob: bytes, key: bytes) -> bool:
+    """True for an encoded landmark descriptor, False for a pair hint (both ride an origin's lm stream)."""
+    return isinstance(codec.decode(blob, key, swarm=SWARM), models.LandmarkDescriptor)
+
+
 def landmark_count(blobs: dict[tuple[str, int], bytes], key: bytes) -> int:
     """How many of a set of records are landmark descriptors (the rest are pair hints)."""
-    return sum(isinstance(codec.decode(blob, key, swarm=SWARM), models.LandmarkDescriptor) for blob in blobs.values())
+    return sum(is_landmark(blob, key) for blob in blobs.values())
 
 
 def holds(state_dir: Path, count: int) -> bool:

@@ -15,6 +15,7 @@ from agent_harness import (
     Operator,
     describe,
     expected_hash,
+    is_landmark,
     landmark_count,
     free_port,
     held_blobs,
@@ -187,11 +188,10 @@ def test_a_kill9_agent_restarts_on_its_state_keeps_its_seqs_and_resumes_gossip(
     assert landmark_count(after, key) == sum(s.own_landmarks for s in statuses.values())
     assert statuses["d000"].map_hash == expected_hash(after, key)
     new_own = [blob for (origin, seq), blob in after.items() if origin == "d001" and (origin, seq) not in own_before
-               and isinstance(codec.decode(blob, key, swarm="itest"), models.LandmarkDescriptor)]
+               and is_landmark(blob, key)]
     assert new_own, "the restarted agent published nothing new"
     # places mapped before the crash are not published again under new seqs
-    old_own = [blob for blob in own_before.values()
-               if isinstance(codec.decode(blob, key, swarm="itest"), models.LandmarkDescriptor)]
+    old_own = [blob for blob in own_before.values() if is_landmark(blob, key)]
     assert duplicates(descriptors(new_own, key), descriptors(old_own, key)) == 0
     restored = f"agent started id=d001 swarm=itest own={landmarks_before} "
     assert restored in victim.log_text()  # the restart restored them from state, none re-numbered
