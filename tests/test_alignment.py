@@ -11,7 +11,6 @@ from drone_agent.mapping.alignment import (
     fit_yaw_batch,
     fit_yaw_pairs,
     inlier_counts_batch,
-    residuals_batch,
     spread_batch,
     squared_residuals_batch,
 )
@@ -94,7 +93,6 @@ def test_yaw_planes_skip_no_bit_of_the_general_computation() -> None:
     general = squared_residuals_batch(general_rotation, np.concatenate([translation, translation[:1]]), a, b)
     assert np.array_equal(squared_residuals_batch(rotation, translation, a, b), general[:40])
     assert np.array_equal(squared_residuals_batch(rotation, translation, a, b, yaw_only=False), general[:40])
-    assert np.array_equal(residuals_batch(rotation, translation, a, b), np.sqrt(general[:40]))
     direct = np.linalg.norm(a @ tilted.rotation.T + translation[0] - b, axis=1)
     assert np.allclose(np.sqrt(general[40]), direct, rtol=1e-12)
 

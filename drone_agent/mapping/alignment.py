@@ -149,12 +149,6 @@ def squared_residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np
     return total
 
 
-def residuals_batch(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
-                    b: np.ndarray) -> np.ndarray:
-    """Distances |R·a + T - b| for h hypotheses against n finite matches: shape (h, n)."""
-    return np.asarray(np.sqrt(squared_residuals_batch(rotation, translation, a, b)))
-
-
 def _expansion(rotation: np.ndarray, translation: np.ndarray, a: np.ndarray,
                b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """squared_residuals_batch for a stack of yaws as a product C.T @ F of (9, h) and (9, n), and how
