@@ -1,13 +1,18 @@
 """Benchmark: descriptor encode+sign and verify+decode, our msgpack codec against pydantic JSON + HMAC.
 
 Both sides sign with the same HMAC-SHA256 and validate into the same frozen model, in the same run;
-prints messages per second, bytes per message and the ratio. Run: .venv/bin/python tools/bench_protocol.py
+prints messages per second, bytes per message and the ratio. Then the wall time of one MAC while
+another thread of the process computes (an agent's map rebuild): ours against `hmac.digest`, whose
+one-shot C path gives the GIL away on every call. Run: .venv/bin/python tools/bench_protocol.py
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import os
 import random
+import threading
 import time
 from collections.abc import Callable
 
@@ -83,6 +88,34 @@ def main(count: int, repeats: int) -> None:
         print(f"{name:<16}{enc:>20,.0f}{dec:>22,.0f}{size:>12.1f}")
     (oe, od, os_), (je, jd, js) = rows["msgpack (ours)"], rows["pydantic JSON"]
     print(f"{'ratio ours/JSON':<16}{oe / je:>19.2f}x{od / jd:>21.2f}x{os_ / js:>11.2f}x")
+    body = ours[0][:-MAC_BYTES]
+    with busy_thread():
+        mine = mac_wall_us(lambda: sign(key, body), count // 10)
+        one_shot = mac_wall_us(lambda: hmac.digest(key, body, hashlib.sha256), count // 10)
+    print(f"MAC beside a busy thread: ours {mine:.1f} us, hmac.digest {one_shot:.1f} us wall per "
+          f"message ({one_shot / mine:.0f}x)")
+
+
+class busy_thread:
+    """A context in which another thread of this process spins in Python, holding the GIL when it can."""
+
+    def __enter__(self) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            sum(range(1000))
+
+
+def mac_wall_us(action: Callable[[], object], calls: int) -> float:
+    """Wall microseconds per call of `action`, over `calls` calls."""
+    return _timed(lambda: [action() for _ in range(max(1, calls))]) / max(1, calls) * 1e6
 
 
 if __name__ == "__main__":
