@@ -147,8 +147,22 @@ def test_trickle_digests_slow_down_when_consistent_and_speed_up_when_a_peer_lack
     _drain(a)  # lost publish
     b.receive_digest("a", a.version_vector(), 60.1)  # b hears it is behind: it fetches
     assert [x for x in _drain(b) if isinstance(x, Fetch)] == [Fetch("a", "a", ((0, 0),))]
-    a.receive_digest("b", b.version_vector(), 60.2)  # a hears b lacks it: back to Imin
-    assert a.get_timer() is not None and a.get_timer() <= 61.2
+    a.receive_digest("b", b.version_vector(), 64.5)  # a hears b still lacks it after fresh_s: back to Imin
+    assert a.get_timer() is not None and a.get_timer() <= 65.5
+
+
+def test_a_peer_lacking_only_what_just_arrived_is_no_news_until_it_had_time_to_get_it() -> None:
+    config = GossipConfig(trickle=TrickleParams(imin=1.0, imax=8.0, k=1), fetch_timeout=100.0, fresh_s=4.0)
+    core = GossipCore("me", random.Random(18), 0.0, config)
+    core.restore("x", 0, b"p")
+    _digests_sent_until(core, 15.0)  # intervals 1, 2, 4, 8: the current one runs 15..23
+    assert core.receive_landmark("x", 1, b"q", 15.0)
+    core.receive_digest("p", {"x": 0}, 15.1)  # p lacks only x:1, ours for 0.1 s: the put is on its way
+    assert _digests_sent_until(core, 16.1) == 0
+    core.receive_digest("p", {"x": 0}, 19.5)  # 4.5 s later p still lacks it: that put was lost
+    assert _digests_sent_until(core, 20.5) == 1
+    core.receive_digest("q", {}, 20.6)  # a peer lacking x:0, held since start-up, is news at once
+    assert _digests_sent_until(core, 21.6) == 1
 
 
 def test_serve_sync_answers_only_what_is_held_and_bounds_hostile_ranges() -> None:

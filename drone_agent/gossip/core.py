@@ -25,6 +25,8 @@ class GossipConfig:
 
     trickle: TrickleParams = field(default_factory=TrickleParams)
     fetch_timeout: float = 3.0
+    # A peer lacking only what we got in the last fresh_s seconds is no news: the put is on its way.
+    fresh_s: float = 4.0
     max_fetch_items: int = 256
     max_sync_items: int = 256
     max_sync_ranges: int = 64  # per query, asked or served (protocol's MAX_SYNC_RANGES)
@@ -33,6 +35,8 @@ class GossipConfig:
     def __post_init__(self) -> None:
         if self.fetch_timeout <= 0:
             raise ValueError(f"fetch_timeout must be > 0, got {self.fetch_timeout}")
+        if self.fresh_s < 0:
+            raise ValueError(f"fresh_s must be >= 0, got {self.fresh_s}")
         for name in ("max_fetch_items", "max_sync_items", "max_sync_ranges", "max_digest_origins"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -62,12 +66,15 @@ class GossipCore:
         self._held: dict[str, dict[int, bytes]] = {}
         self._contiguous: dict[str, int] = {}
         self._advertised: dict[str, dict[str, int]] = {}
+        self._offered: dict[str, int] = {}  # per origin, the highest seq any peer ever advertised
         self._up: set[str] = set()
         self._pending: dict[str, _PendingFetch] = {}
         self._avoid: dict[str, str] = {}
         self._holdoff: dict[str, float] = {}
         self._actions: deque[Action] = deque()
         self._trickle = TrickleTimer(self.config.trickle, rng, now)
+        # Per origin whose contiguous top moved lately: (the top before, when that run of moves began).
+        self._fresh: dict[str, tuple[int, float]] = {}
 
     # --- what we hold -------------------------------------------------------------------------
 
@@ -105,7 +112,7 @@ class GossipCore:
         self._check_local(self.agent_id, seq, payload)
         if self.holds(self.agent_id, seq):
             raise ValueError(f"own seq {seq} is already held: seqs are never reused")
-        self._store(self.agent_id, seq, payload)
+        self._store_fresh(self.agent_id, seq, payload, now)
         self._actions.append(Publish(self.agent_id, seq, payload))
         self.counters["out.publish"] += 1
         self.counters["out.publish_bytes"] += len(payload)
@@ -139,7 +146,7 @@ class GossipCore:
         if not (is_valid_id(origin) and is_valid_seq(seq) and isinstance(payload, bytes)):
             self.counters["reject.bad_landmark"] += 1
             return False
-        if not self._store(origin, seq, payload):
+        if not self._store_fresh(origin, seq, payload, now):
             self.counters["in.duplicate"] += 1
             self.counters["in.duplicate_bytes"] += len(payload)
             return False
@@ -162,28 +169,48 @@ class GossipCore:
         self._up.add(peer)
         known = self._advertised.setdefault(peer, {})
         for origin, seq in vv.items():
-            known[origin] = max(known.get(origin, -1), seq)
-            self._origin_holds(origin, seq)
+            if known.get(origin, -1) >= seq:
+                continue  # this peer told us as much before: nothing below would change
+            known[origin] = seq
+            self._origin_holds(origin, seq)  # also notes the offer
         ours = self.version_vector()
         if vv == ours:
             self._trickle.hear_consistent()
             return
         self.counters["in.digest_inconsistent"] += 1
-        if any(vv.get(origin, -1) < seq for origin, seq in ours.items()):
-            # The peer lacks something we hold: speed our digests up so it hears of it.
+        if any(vv.get(origin, -1) < self._settled_top(origin, seq, now) for origin, seq in ours.items()):
+            # The peer lacks something we have held for a while: speed our digests up so it hears of it.
             self._trickle.hear_inconsistent(now)
-        else:
+        elif not any(vv.get(origin, -1) < seq for origin, seq in ours.items()):
             # The peer holds all we hold and more: we pull, and our digest would tell no one anything.
             self._trickle.hear_consistent()
+        # Else it lacks only what is still on its way to it. Counting that as news reset fifty
+        # flying agents' digests to Imin all flight long: each heard a dozen a second.
         for origin, seq in sorted(vv.items()):
             if seq > self._contiguous.get(origin, -1):
                 self._plan_fetch(origin, now)
+
+    def _store_fresh(self, origin: str, seq: int, payload: bytes, now: float) -> bool:
+        """`_store`, noting when the origin's contiguous top moves (restored records are not fresh)."""
+        before = self._contiguous.get(origin, -1)
+        stored = self._store(origin, seq, payload)
+        if self._contiguous.get(origin, -1) != before:
+            fresh = self._fresh.get(origin)
+            if fresh is None or now - fresh[1] >= self.config.fresh_s:
+                self._fresh[origin] = (before, now)
+        return stored
+
+    def _settled_top(self, origin: str, top: int, now: float) -> int:
+        """Our contiguous top of `origin` (now `top`) without what came in the last fresh_s to 2 * fresh_s."""
+        fresh = self._fresh.get(origin)
+        return top if fresh is None or now - fresh[1] >= self.config.fresh_s else fresh[0]
 
     def _origin_holds(self, origin: str, seq: int) -> None:
         """An origin holds all its own seqs up to any one known to exist: an implicit advertisement."""
         if origin != self.agent_id:
             known = self._advertised.setdefault(origin, {})
             known[origin] = max(known.get(origin, -1), seq)
+            self._offered[origin] = max(self._offered.get(origin, -1), seq)
 
     def _valid_vector(self, peer: object, vv: object) -> dict[str, int] | None:
         if not is_valid_id(peer) or peer == self.agent_id or not isinstance(vv, Mapping):
@@ -275,6 +302,8 @@ class GossipCore:
         """Ask ONE live peer that advertised them for the seqs of `origin` we lack (one fetch at a time)."""
         if origin in self._pending or self._holdoff.get(origin, now) > now:
             return
+        if self._offered.get(origin, -1) <= self._contiguous.get(origin, -1):
+            return  # nobody ever offered more than we hold: the common case of a fresh put, O(1)
         offers = {
             peer: vv[origin]
             for peer, vv in self._advertised.items()
