@@ -21,7 +21,7 @@ import pytest
 import zenoh
 
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
-from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
+from drone_agent.runtime.zenoh_link import DRAIN_CHUNK, IncomingQuery, Received, ZenohLink
 from protocol import codec
 from protocol.keys import KeyKind, digest_key, landmark_key, sync_key
 from protocol.models import Digest, LandmarkDescriptor, SyncRequest
@@ -224,6 +224,30 @@ def test_a_burst_of_samples_wakes_the_loop_once_per_batch_not_once_per_sample() 
             assert await until(lambda: len(rb.landmarks) == 300)
             assert [r.key.seq for r in rb.landmarks] == list(range(300))
             assert b.wakeups < 300
+
+    asyncio.run(main())
+
+
+def test_a_burst_is_handled_a_slice_per_turn_of_the_loop_so_a_camera_frame_is_not_held_back() -> None:
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        with links(2) as [(a, _), (b, rb)]:
+            assert await until(lambda: len(rb.peers) >= 1)
+            handled_by_turn: list[int] = []
+
+            def turn() -> None:  # runs once per turn of the loop, like any other ready callback
+                handled_by_turn.append(len(rb.landmarks))
+                if len(rb.landmarks) < 300:
+                    loop.call_soon(turn)
+
+            for seq in range(300):
+                a.put(landmark_key(SWARM, "a0", seq), encoded("a0", seq))
+            loop.call_soon(turn)
+            assert await until(lambda: len(rb.landmarks) == 300)
+            assert [r.key.seq for r in rb.landmarks] == list(range(300))
+            per_turn = [later - earlier for earlier, later in zip(handled_by_turn, handled_by_turn[1:])]
+            assert b.wakeups < 300 and max(per_turn) <= DRAIN_CHUNK
+            assert sum(1 for n in per_turn if n == DRAIN_CHUNK) >= 2  # the burst really came in slices
 
     asyncio.run(main())
 

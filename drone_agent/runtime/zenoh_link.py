@@ -37,6 +37,7 @@ from protocol.models import Traffic
 LOG = logging.getLogger(__name__)
 UNKNOWN_PEER = "?"
 MAX_TRACKED_PEERS = 1024  # forged ids must not grow the per-peer tables without bound
+DRAIN_CHUNK = 16  # messages handled per turn of the loop: a catch-up burst never holds a frame back
 Decoder = Callable[[str, bytes], object]
 
 
@@ -283,11 +284,14 @@ class ZenohLink:
     # --- the loop thread ----------------------------------------------------------------------
 
     def _drain(self) -> None:
+        """Handle up to DRAIN_CHUNK messages, then let the loop's other work (a camera frame) run first."""
         with self._lock:
-            batch = list(self._inbox)
-            self._inbox.clear()
-            self._wake_pending = False
+            batch = [self._inbox.popleft() for _ in range(min(len(self._inbox), DRAIN_CHUNK))]
+            more = bool(self._inbox)
+            self._wake_pending = more
         self.wakeups += 1
+        if more and self._loop is not None:
+            self._loop.call_soon(self._drain)
         for tag, item in batch:
             try:
                 if tag == "sample":
