@@ -138,7 +138,7 @@ class MapService:
         self.builds = 0
         self._builder = GlobalMapBuilder(params, searcher=agent)
         self._full_rotation = params.model is Model.RIGID6
-        self._pending: list[tuple[MapLandmark, float]] = []
+        self._pending: list[models.LandmarkDescriptor] = []
         self._pending_hints: list[PairHint] = []
         self._published: dict[Pair, Matches] = {}
         self._on_hint = on_hint
@@ -155,12 +155,8 @@ class MapService:
         return bool(self._pending) or bool(self._pending_hints) or self._wanted.is_set() or self._running
 
     def add(self, descriptor: models.LandmarkDescriptor) -> None:
-        """Queue one held descriptor for the next build."""
-        landmark = to_map_landmark(descriptor)
-        if landmark is None:
-            self.skipped["unsupported_scheme"] += 1
-            return
-        self._pending.append((landmark, descriptor.sigma))
+        """Queue one held descriptor for the next build (converted there: the loop only routes)."""
+        self._pending.append(descriptor)
         self._wanted.set()
 
     def add_hint(self, hint: models.PairHint) -> None:
@@ -207,11 +203,17 @@ class MapService:
                 self._published[pair] = found
                 self._on_hint(pair, found)
 
-    def _build(self, batch: list[tuple[MapLandmark, float]], hints: list[PairHint]) -> MapResult:
+    def _build(self, batch: list[models.LandmarkDescriptor], hints: list[PairHint]) -> MapResult:
         started, started_cpu = time.perf_counter(), time.thread_time()
-        for landmark, sigma in batch:
-            self._sigmas[landmark.key] = sigma
-        self._held += self._builder.add(landmark for landmark, _ in batch)
+        landmarks = []
+        for descriptor in batch:
+            landmark = to_map_landmark(descriptor)  # always converts: the protocol bounds are tighter
+            if landmark is None:
+                self.skipped["unsupported_scheme"] += 1
+                continue
+            self._sigmas[landmark.key] = descriptor.sigma
+            landmarks.append(landmark)
+        self._held += self._builder.add(landmarks)
         self._builder.add_hints(hints)
         built = self._builder.build()
         wire = snapshot(self.agent, built, self._sigmas, self._full_rotation)
