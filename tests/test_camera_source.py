@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -72,6 +74,32 @@ def test_live_source_drops_stale_frames_when_the_pipeline_lags(tmp_path: Path) -
     assert len(frames) == 2
     assert frames[1].index > 1
     assert source.health.dropped > 0
+
+
+def test_a_live_buffer_keeps_the_newest_frames_for_a_lagging_pipeline_and_a_reader_that_ends_ends() -> None:
+    handed = threading.Event()
+
+    def reader() -> Iterator[tuple[np.ndarray, float]]:
+        for i in range(12):  # as fast as it can: the pipeline below takes none until all are out
+            yield np.full((8, 8, 3), i, dtype=np.uint8), float(i)
+        handed.set()
+
+    async def lagging() -> list[Frame]:
+        source = CameraSource("sim", live=True, buffer=4, reader=reader)
+        source.start()
+        frames = []
+        try:
+            await asyncio.to_thread(handed.wait, 10.0)
+            async with asyncio.timeout(10):
+                async for frame in source.frames():  # ends: the reader said it has no more
+                    frames.append(frame)
+        finally:
+            source.stop()
+        assert source.health.state == "stopped" and source.health.reconnects == 0
+        assert source.health.frames == 12 and source.health.dropped == 8
+        return frames
+
+    assert [f.index for f in asyncio.run(lagging())] == [8, 9, 10, 11]
 
 
 def test_live_source_that_disappears_is_retried_and_resumes(tmp_path: Path) -> None:

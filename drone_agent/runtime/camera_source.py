@@ -1,7 +1,7 @@
 """Camera adapter: reads frames in a thread and hands them to the asyncio loop.
 
-A live source (a device, an rtsp:// stream) keeps only the newest frame: when the pipeline lags, old
-frames are dropped and counted, never queued. A recorded source (a video file, a folder of frames)
+A live source (a device, an rtsp:// stream) keeps only the newest `buffer` frames: when the pipeline
+lags for longer, the oldest are dropped and counted. A recorded source (a video file, a folder of frames)
 hands over every frame with back-pressure, so a replay runs as fast as the pipeline allows (or at
 recorded speed) and loses nothing. A live source that fails is retried with backoff.
 """
@@ -88,7 +88,8 @@ class CameraSource:
     """Runs one camera source in a thread and exposes its frames as an async iterator.
 
     `reader` replaces cv2 with any callable yielding (image, capture time), e.g. a simulated camera
-    behind the same hand-off, health and retry logic as a real one.
+    behind the same hand-off, health and retry logic as a real one. `buffer` frames of a live source
+    wait for a busy pipeline (a recording always waits for it instead).
     """
 
     def __init__(
@@ -102,6 +103,7 @@ class CameraSource:
         retry_initial_s: float = 0.5,
         retry_max_s: float = 10.0,
         reader: Callable[[], Iterator[tuple[np.ndarray | None, float]]] | None = None,
+        buffer: int = 1,
     ) -> None:
         self.source = source
         self._reader = reader
@@ -114,7 +116,10 @@ class CameraSource:
         self._retry_max_s = retry_max_s
         self._stop = threading.Event()
         self._credit = threading.Semaphore(1)  # back-pressure for recordings
-        self._queue: asyncio.Queue[Frame | None] = asyncio.Queue(maxsize=1)
+        if buffer < 1:
+            raise ValueError(f"buffer must be at least 1 frame, got {buffer}")
+        self._buffer = buffer if self.live else 1
+        self._queue: asyncio.Queue[Frame | None] = asyncio.Queue()  # _deliver bounds it
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._pace_origin: tuple[float, float] | None = None
@@ -166,9 +171,10 @@ class CameraSource:
                     delay = self._retry_initial_s
                     self._hand_over(Frame(image=image, t=t, index=index))
                     index += 1
-                if not self.live:
-                    self._finish()
-                    return
+                # A recording, or a reader that said it has no more (a simulated camera that landed);
+                # a live stream that breaks raises instead, and is retried below.
+                self._finish()
+                return
             except (OSError, EOFError, cv2.error) as exc:
                 self.health.last_error = str(exc)
                 if not self.live:
@@ -216,8 +222,8 @@ class CameraSource:
             self._stop.set()
 
     def _deliver(self, frame: Frame | None) -> None:
-        """On the loop: keep the newest frame; a frame nobody took yet is dropped and counted."""
-        if self._queue.full():
+        """On the loop: keep the newest frames; the oldest nobody took yet is dropped and counted."""
+        if frame is not None and self._queue.qsize() >= self._buffer:  # the end mark never evicts a frame
             stale = self._queue.get_nowait()
             if stale is not None:
                 self.health.dropped += 1
