@@ -13,9 +13,12 @@ import hashlib
 import json
 import logging
 import random
-from collections.abc import AsyncIterator, Callable
+import sys
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -29,6 +32,7 @@ from drone_agent.perception.frames import Grid
 from drone_agent.runtime.camera_source import CameraHealth, CameraSource, Frame
 from drone_agent.runtime.config import AgentConfig
 from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.perception.detector import LandmarkCandidate
 from drone_agent.runtime.landmarks import LandmarkPipeline, Observation
 from drone_agent.runtime.map_service import MAP_SCHEME, MapResult, MapService, mapping_params
 from drone_agent.runtime.mavlink_source import LinkState, MavlinkSource
@@ -47,6 +51,11 @@ log = logging.getLogger(__name__)
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
 LIVE_POSE_WAIT_S = 0.5
+# While the map thread computes, every C call of the loop that releases the GIL (OpenCV, Zenoh) waits
+# this long to get it back; Python's default of 5 ms let the map thread starve the loop.
+GIL_SWITCH_INTERVAL_S = 0.001
+MAX_OWN_COMMITS = 8  # own landmarks committing at once; then the frame loop waits (each holds its frame)
+MAX_FRAMES_IN_DETECTION = 4  # frames handed to the perception thread and not yet placed
 
 
 class FrameSource(Protocol):
@@ -114,10 +123,12 @@ class Agent:
         self._link: ZenohLink | None = None
         self._mavlink: MavlinkSource | None = None
         self._pending_peers: list[HeldLandmark] = []
-        self._hint_tasks: set[asyncio.Task[None]] = set()
+        self._commits: set[asyncio.Task[None]] = set()  # own landmarks and hints being committed
         self._own_seq = asyncio.Lock()  # landmarks and hints share one seq space: number and commit in turn
         self._pose_waiter: tuple[float, asyncio.Future[None]] | None = None  # (frame time, woken once covered)
         self._started_at = 0.0
+        # RDE and the JPEG of each landmark, in order, off the loop that routes everything else.
+        self._perception = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
 
     # --- the run ------------------------------------------------------------------------------
 
@@ -125,6 +136,7 @@ class Agent:
         """Open state, the Zenoh session and the sources; route events until `stop` is set."""
         loop = asyncio.get_running_loop()
         self._started_at = loop.time()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self._key = load_swarm_key(self.config.agent.key_file)
         zenoh_config = config_from_inserts(self.config.zenoh.json5_inserts(), self.config.zenoh.config_file)
         store = StateStore(Path(self.config.agent.state_dir), self.id, self.swarm)
@@ -175,7 +187,8 @@ class Agent:
             for task in tasks:
                 task.cancel()
             results = await asyncio.gather(*tasks, return_exceptions=True)
-            await asyncio.gather(*self._hint_tasks, return_exceptions=True)  # commits in flight finish
+            await asyncio.gather(*self._commits, return_exceptions=True)  # commits in flight finish
+            self._perception.shutdown(wait=False, cancel_futures=True)
             for task, result in zip(tasks, results):
                 if isinstance(result, Exception):
                     log.error("task %s failed: %r", task.get_name(), result)
@@ -212,17 +225,34 @@ class Agent:
     # --- own landmarks ------------------------------------------------------------------------
 
     async def _frames(self, stop: asyncio.Event) -> None:
-        """Every frame through the pipeline, paired with the pose at its capture time."""
+        """Every frame through the pipeline; a landmark is placed with the pose at its capture time.
+
+        RDE runs in the perception thread, a few frames ahead of placement; only a frame that ends a
+        drop waits, for the pose of the drop's minimum (an earlier frame, almost always covered
+        already), and commits run beside this loop. On a crowded machine, detection on the loop and
+        a wait per frame for telemetry and the disk made the camera skip most frames.
+        """
         wait_s = LIVE_POSE_WAIT_S if self.camera.live else REPLAY_POSE_WAIT_S
+        loop = asyncio.get_running_loop()
+        detecting: deque[asyncio.Future[list[LandmarkCandidate]]] = deque()
+        last_t: float | None = None
         async for frame in self.camera.frames():
-            await self._wait_for_pose(frame.t, wait_s)
-            for observation in self.pipeline.process(frame.image, frame.t, self.poses.at):
-                await self._publish_own(observation)
+            last_t = frame.t
+            detecting.append(loop.run_in_executor(self._perception, self.pipeline.detect, frame.image, frame.t))
+            while detecting and (detecting[0].done() or len(detecting) > MAX_FRAMES_IN_DETECTION):
+                await self._place(await detecting.popleft(), wait_s)
             if stop.is_set():
                 return
+        while detecting:
+            await self._place(await detecting.popleft(), wait_s)
+        if last_t is not None:
+            await self._wait_for_pose(last_t, wait_s)
         for observation in self.pipeline.finish(self.poses.at):
-            await self._publish_own(observation)
-        log.info("camera source ended: %s", self.camera.health.state)
+            await self._publish_beside(observation)
+        health = self.camera.health
+        log.info("camera source ended: %s after %d frames (%d dropped, %d unreadable); %d landmarks, "
+                 "skipped %s", health.state, health.frames, health.dropped, health.unreadable,
+                 self.own_landmarks, dict(self.pipeline.skipped))
         if self.exit_when_replayed:
             await self._settle()
             stop.set()
@@ -252,9 +282,34 @@ class Agent:
             if not waiter.done() and self._poses_cover(t):
                 waiter.set_result(None)
 
+    async def _place(self, candidates: list[LandmarkCandidate], wait_s: float) -> None:
+        """Detected candidates placed with their poses, filtered, and committed beside the loop."""
+        if not candidates:
+            return
+        await self._wait_for_pose(max(candidate.t for candidate in candidates), wait_s)
+        for observation in self.pipeline.observe(candidates, self.poses.at):
+            await self._publish_beside(observation)
+
+    async def _publish_beside(self, observation: Observation) -> None:
+        """Commit and publish an own landmark in its own task; wait only while MAX_OWN_COMMITS are open."""
+        self._beside(self._publish_own(observation))
+        while len(self._commits) > MAX_OWN_COMMITS:
+            await asyncio.wait(tuple(self._commits), return_when=asyncio.FIRST_COMPLETED)
+
+    def _beside(self, work: Coroutine[Any, Any, None]) -> None:
+        """Run a commit as a task the stop waits for; commits take their seq in the order they start."""
+        task = asyncio.get_running_loop().create_task(work)
+        self._commits.add(task)
+        task.add_done_callback(self._commits.discard)
+
     async def _publish_own(self, observation: Observation) -> None:
-        """Number, encode and commit the landmark, then publish it: state first, so nothing is lost."""
-        ok, jpeg = cv2.imencode(".jpg", observation.frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
+        """Number, encode and commit the landmark, then publish it: state first, so nothing is lost.
+
+        The JPEG is made in the perception thread, in order, so landmarks still take seqs in the order
+        they were observed."""
+        ok, jpeg = await asyncio.get_running_loop().run_in_executor(
+            self._perception, cv2.imencode, ".jpg", observation.frame,
+            [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
         descriptor = await self._commit_own(lambda seq: models.LandmarkDescriptor(
             origin=self.id, seq=seq, captured_at=max(0.0, observation.captured_at),
             position=observation.position, sigma=observation.sigma, scheme=MAP_SCHEME,
@@ -283,9 +338,7 @@ class Agent:
 
     def _hint_found(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
         """The map's own search found an alignment worth telling: publish it (off this callback)."""
-        task = asyncio.get_running_loop().create_task(self._publish_hint(pair, matches))
-        self._hint_tasks.add(task)
-        task.add_done_callback(self._hint_tasks.discard)
+        self._beside(self._publish_hint(pair, matches))
 
     async def _publish_hint(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
         """Number, commit and publish a pair hint like a landmark; the map takes it back as any peer's."""
@@ -299,7 +352,7 @@ class Agent:
 
     async def _settle(self) -> None:
         """After a replay: let the last map build and the hints it found finish before the run ends."""
-        while self.map.busy or self._hint_tasks:
+        while self.map.busy or self._commits:
             await asyncio.sleep(0.05)
 
     # --- peers' landmarks ---------------------------------------------------------------------

@@ -73,12 +73,15 @@ class LandmarkPipeline:
 
     def process(self, image: np.ndarray, t: float, pose_at: PoseLookup) -> list[Observation]:
         """One frame in; the landmarks whose drops ended with it, after the duplicate filter."""
+        return self.observe(self.detect(image, t), pose_at)
+
+    def detect(self, image: np.ndarray, t: float) -> list[LandmarkCandidate]:
+        """One frame through RDE: the candidates whose drops ended with it (no pose needed yet)."""
         try:
-            candidates = self.detector.update(image, t)
+            return self.detector.update(image, t)
         except InvalidFrame as error:
             self.skipped[f"frame_{error.reason}"] += 1
             return []
-        return self._observe(candidates, pose_at)
 
     def remember(self, histogram: np.ndarray, position: tuple[float, float, float]) -> None:
         """An own landmark kept before a restart: seeing its place again is a duplicate, as without it."""
@@ -86,9 +89,10 @@ class LandmarkPipeline:
 
     def finish(self, pose_at: PoseLookup) -> list[Observation]:
         """End of stream: drops still open become landmarks too."""
-        return self._observe(self.detector.finish(), pose_at)
+        return self.observe(self.detector.finish(), pose_at)
 
-    def _observe(self, candidates: list[LandmarkCandidate], pose_at: PoseLookup) -> list[Observation]:
+    def observe(self, candidates: list[LandmarkCandidate], pose_at: PoseLookup) -> list[Observation]:
+        """Candidates placed with the pose at their capture and filtered for duplicates."""
         kept = []
         for candidate in candidates:
             try:
