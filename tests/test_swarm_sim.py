@@ -12,6 +12,8 @@ from typing import Any
 
 import pytest
 
+from tools.swarm_sim.cli import plan_run
+from tools.swarm_sim.runfile import RunFile
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
 
 # Issue 6's accuracy targets at the default noise. Frame translation under 2 m at each origin's own
@@ -81,6 +83,17 @@ def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
         load_scenario(partition)
 
 
+def test_a_drone_takes_off_when_its_process_is_up_and_keeps_that_time_across_restarts(tmp_path: Path) -> None:
+    run = plan_run(load_scenario(None, agents=2, duration_s=30.0), tmp_path / "run")
+    names = set(run.nodes)
+    assert run.flights_end(names) is None  # nobody is up yet: the flights cannot have ended
+    first = run.take_off("d000")
+    assert run.flights_end(names) is None
+    assert RunFile.load(run.directory).take_off("d000") == first  # a restarted process resumes its flight
+    second = run.take_off("d001")
+    assert second >= first and run.flights_end(names) == second + 30.0
+
+
 def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as squatter:
         squatter.bind(("127.0.0.1", 18811))  # d001's Zenoh listener with base_port 18800
@@ -88,6 +101,41 @@ def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Pat
         code, report, output = run_sim(tmp_path, "agents = 2\nduration_s = 10\nbase_port = 18800\n", timeout_s=120)
     assert code == 2 and report == {}
     assert "ports in use on 127.0.0.1: tcp 18811" in output and "base_port" in output
+
+
+def drone_pids(run_dir: Path) -> set[int]:
+    """PIDs of the drone processes of this run, from /proc (ours only: their command line names the run)."""
+    pids = set()
+    for entry in Path("/proc").iterdir():
+        try:
+            command = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"tools.swarm_sim.drone" in command and str(run_dir).encode() in command:
+            pids.add(int(entry.name))
+    return pids
+
+
+def test_sigterm_stops_the_run_and_every_drone_it_started(tmp_path: Path) -> None:
+    scenario_file = tmp_path / "scenario.toml"
+    scenario_file.write_text("agents = 2\nduration_s = 60\nbase_port = 18900\n")
+    out = tmp_path / "run"
+    sim = subprocess.Popen([sys.executable, "-m", "tools.swarm_sim", "--scenario", str(scenario_file),
+                            "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert sim.stdout is not None
+        for line in sim.stdout:  # bounded: the run prints progress every few seconds and ends by itself
+            if "agents up 2/2" in line:
+                break
+        assert len(drone_pids(out.resolve())) == 2
+        sim.terminate()
+        output, _ = sim.communicate(timeout=60)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 130, output
+    assert "every drone process was stopped" in output
+    assert drone_pids(out.resolve()) == set()
 
 
 def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:

@@ -56,7 +56,7 @@ def plan_run(scenario: Scenario, out: Path) -> RunFile:
     names = [drone_name(i) for i in range(scenario.agents)]
     names += [f"rogue{i}" for i in range(scenario.faults.rogue_agents)]
     names += [f"flood{i}" for i in range(scenario.faults.garbage_flooders)]
-    boot = time.time() + 1.0
+    first_start = time.time() + 1.0
     nodes = {}
     for i, name in enumerate(names):
         cell = 0 if i < scenario.agents // 2 or scenario.network == "mesh" else 1
@@ -64,7 +64,7 @@ def plan_run(scenario: Scenario, out: Path) -> RunFile:
         mesh = scenario.network == "mesh"
         nodes[name] = Node(
             index=index, key_file=str(rogue_key if name.startswith("rogue") else key),
-            boot_time=boot + i * scenario.stagger_s, mavlink_port=base + 2000 + i,
+            start_at=first_start + i * scenario.stagger_s, mavlink_port=base + 2000 + i,
             zenoh_mode="peer" if mesh else "client",
             listen=[f"tcp/127.0.0.1:{base + 10 + i}"] if mesh else [],
             connect=[s for s in seeds if s != f"tcp/127.0.0.1:{base + 10 + i}"] if mesh else [routers[cell]],
@@ -98,6 +98,10 @@ def _free(port: int, kind: socket.SocketKind) -> bool:
         except OSError:
             return False
     return True
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def stop_drones(drones: list[DroneProcess], timeout_s: float = 20.0) -> None:
@@ -161,7 +165,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     restarts: list[tuple[float, str]] = []
     tracks: dict[str, list[tuple[float, float, float]]] = {n: [] for n in honest}
     progress = Progress()
-    flights_end = max(node.boot_time for node in run.nodes.values()) + scenario.duration_s
+    planned_end = max(node.start_at for node in run.nodes.values()) + scenario.duration_s
     statuses: dict[str, models.Status] = {}
     converged = False
     with ExitStack() as stack:
@@ -171,7 +175,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
             cells = stack.enter_context(TwoCells((scenario.base_port + 1, scenario.base_port + 2),
                                                  scenario.base_port + 3))
         for name, drone in drones.items():
-            delay = run.nodes[name].boot_time - time.time()
+            delay = run.nodes[name].start_at - time.time()
             if delay > 0:
                 time.sleep(delay)
             drone.start()
@@ -210,10 +214,11 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                     tracks[name].append(status.position)
             converged = progress.update(elapsed, statuses, honest)
             print(progress_line(elapsed, statuses, honest, progress.total), flush=True)
-            quiet = time.time() > flights_end and not kills and not restarts
+            flights_end = run.flights_end(honest)
+            quiet = flights_end is not None and time.time() > flights_end and not kills and not restarts
             if quiet and converged:
                 break
-            if time.time() > flights_end + scenario.timeout_s:
+            if time.time() > (planned_end if flights_end is None else flights_end) + scenario.timeout_s:
                 print("timeout: the swarm did not converge", flush=True)
                 break
             time.sleep(POLL_S)
@@ -262,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm-sim: {out} is not empty; choose another --out or remove it", file=sys.stderr)
         return 2
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    signal.signal(signal.SIGTERM, _interrupt)  # `timeout`, systemd or kill: stop the drones as on Ctrl-C
     try:
         return run_sim(scenario, out.resolve())
     except KeyboardInterrupt:

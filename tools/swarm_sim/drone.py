@@ -36,6 +36,11 @@ from tools.swarm_sim.render import Camera  # noqa: E402
 from tools.swarm_sim.runfile import RunFile  # noqa: E402
 
 
+# A live camera: frames come at the scenario's rate whether or not the agent keeps up. Fifty agents on
+# two cores lag in bursts (a catch-up, a map build); a few seconds of frames ride those out.
+CAMERA_BUFFER_FRAMES = 8
+
+
 def agent_config(run: RunFile, name: str) -> AgentConfig:
     """The configuration a user would write for this drone."""
     scenario = run.scenario
@@ -79,17 +84,18 @@ async def fly(run: RunFile, name: str) -> None:
     scenario = run.scenario
     plan = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)[run.nodes[name].index]
     node = run.nodes[name]
+    boot_time = run.take_off(name)
     camera = Camera.from_hfov(scenario.width, scenario.height, scenario.hfov_deg)
     hardware_stop = threading.Event()
     rates = StreamRates(heartbeat=1.0, attitude=scenario.telemetry_hz, highres_imu=scenario.telemetry_hz,
                         local_position_ned=scenario.telemetry_hz)
     autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{node.mavlink_port}", hardware_stop,
                               system_id=plan.index % 255 + 1, rates=rates, clock=time.time,
-                              boot_time=node.boot_time, seed=plan.index)
-    sim_camera = SimCamera(run.world, plan.route, camera, clock=time.time, boot_time=node.boot_time,
+                              boot_time=boot_time, seed=plan.index)
+    sim_camera = SimCamera(run.world, plan.route, camera, clock=time.time, boot_time=boot_time,
                            seed=plan.index)
-    end_time = node.boot_time + scenario.duration_s
-    source = CameraSource("sim", live=False, fps=scenario.fps,
+    end_time = boot_time + scenario.duration_s
+    source = CameraSource("sim", live=True, fps=scenario.fps, buffer=CAMERA_BUFFER_FRAMES,
                           reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop), end_time))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -97,7 +103,7 @@ async def fly(run: RunFile, name: str) -> None:
         loop.add_signal_handler(signum, stop.set)
     with (run.agent_dir(name) / "truth.jsonl").open("a") as truth:
         agent = Agent(agent_config(run, name), camera=source,
-                      on_own_landmark=TruthLog(plan, camera, node.boot_time, truth))
+                      on_own_landmark=TruthLog(plan, camera, boot_time, truth))
         autopilot.start()
         try:
             await agent.run(stop)
