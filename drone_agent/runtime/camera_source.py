@@ -224,7 +224,6 @@ class CameraSource:
     def _deliver(self, frame: Frame | None) -> None:
         """On the loop: keep the newest frames; the oldest nobody took yet is dropped and counted."""
         if frame is not None and self._queue.qsize() >= self._buffer:  # the end mark never evicts a frame
-            stale = self._queue.get_nowait()
-            if stale is not None:
-                self.health.dropped += 1
+            self._queue.get_nowait()  # a frame: the end mark is always the last thing queued
+            self.health.dropped += 1
         self._queue.put_nowait(frame)
