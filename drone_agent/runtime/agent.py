@@ -13,7 +13,6 @@ import hashlib
 import json
 import logging
 import random
-import sys
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
@@ -51,9 +50,6 @@ log = logging.getLogger(__name__)
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
 LIVE_POSE_WAIT_S = 0.5
-# While the map thread computes, every C call of the loop that releases the GIL (OpenCV, Zenoh) waits
-# this long to get it back; Python's default of 5 ms let the map thread starve the loop.
-GIL_SWITCH_INTERVAL_S = 0.001
 MAX_OWN_COMMITS = 8  # own landmarks committing at once; then the frame loop waits (each holds its frame)
 MAX_FRAMES_IN_DETECTION = 4  # frames handed to the perception thread and not yet placed
 
@@ -136,7 +132,6 @@ class Agent:
         """Open state, the Zenoh session and the sources; route events until `stop` is set."""
         loop = asyncio.get_running_loop()
         self._started_at = loop.time()
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self._key = load_swarm_key(self.config.agent.key_file)
         zenoh_config = config_from_inserts(self.config.zenoh.json5_inserts(), self.config.zenoh.config_file)
         store = StateStore(Path(self.config.agent.state_dir), self.id, self.swarm)
