@@ -122,7 +122,8 @@ def pair_seed(a: str, b: str) -> int:
 
 def align_pair(first: OriginSet, second: OriginSet, params: MappingParams) -> PairOutcome:
     """Candidates by correlation, then the robust estimate of second_from_first (first.origin < second)."""
-    return align_scored(first, second, correlations(first.rows, second.rows), params)
+    candidates, key = scored_candidates(first, second, correlations(first.rows, second.rows), params)
+    return align_candidates(first, second, candidates, key, params)
 
 
 def _candidate_key(first: OriginSet, second: OriginSet, index_a: np.ndarray, index_b: np.ndarray) -> bytes:
@@ -133,12 +134,11 @@ def _candidate_key(first: OriginSet, second: OriginSet, index_a: np.ndarray, ind
     return digest.digest()
 
 
-def align_scored(first: OriginSet, second: OriginSet, scores: np.ndarray, params: MappingParams,
-                 cached: PairOutcome | None = None) -> PairOutcome:
-    """The pair's outcome from its correlation block; RANSAC is skipped when `cached` saw the same candidates."""
+def scored_candidates(first: OriginSet, second: OriginSet, scores: np.ndarray,
+                      params: MappingParams) -> tuple[Candidates, bytes]:
+    """The pair's candidates from its correlation block (first x second), and their fingerprint."""
     candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
-    key = _candidate_key(first, second, candidates.index_a, candidates.index_b)
-    return align_candidates(first, second, candidates, key, params, cached)
+    return candidates, _candidate_key(first, second, candidates.index_a, candidates.index_b)
 
 
 def align_candidates(first: OriginSet, second: OriginSet, candidates: Candidates, key: bytes,
@@ -335,9 +335,8 @@ class GlobalMapBuilder:
         for other, start, end in zip(others, [0, *ends[:-1]], ends):
             scores = block[:, start:end] if origin < other else block[:, start:end].T
             first, second = (origin, other) if origin < other else (other, origin)
-            candidates = candidates_from_scores(scores, params.min_correlation, params.top_k, params.mutual)
-            yield first, second, candidates, _candidate_key(self._origin_sets[first], self._origin_sets[second],
-                                                            candidates.index_a, candidates.index_b)
+            yield first, second, *scored_candidates(self._origin_sets[first], self._origin_sets[second],
+                                                    scores, params)
 
     def _realign(self, a: str, b: str, candidates: Candidates, key: bytes) -> None:
         """The pair's outcome from its candidates; RANSAC reruns only if `key` differs from the cached one."""
