@@ -27,11 +27,11 @@ from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.dead_reckoning import DeadReckoning
 from drone_agent.navigation.geolocation import CameraIntrinsics
 from drone_agent.navigation.pose import PoseEstimator
+from drone_agent.perception.detector import LandmarkCandidate
 from drone_agent.perception.frames import Grid
 from drone_agent.runtime.camera_source import CameraHealth, CameraSource, Frame
 from drone_agent.runtime.config import AgentConfig
 from drone_agent.runtime.gossip_driver import GossipDriver
-from drone_agent.perception.detector import LandmarkCandidate
 from drone_agent.runtime.landmarks import LandmarkPipeline, Observation
 from drone_agent.runtime.map_service import MAP_SCHEME, MapResult, MapService, mapping_params
 from drone_agent.runtime.mavlink_source import LinkState, MavlinkSource
