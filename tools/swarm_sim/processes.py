@@ -1,4 +1,8 @@
-"""The drone processes of a run: started, killed and restarted by PID, their CPU and peak memory read from /proc."""
+"""The drone processes of a run: started, killed and restarted by PID, their CPU and peak memory read from /proc.
+
+A drone is its agent process and the agent's children (its map worker): CPU and memory count them all,
+and a kill -9 takes them all down, as a power cut would.
+"""
 from __future__ import annotations
 
 import os
@@ -45,22 +49,26 @@ class DroneProcess:
         return self.process.poll() if self.process is not None else None
 
     def sample(self) -> None:
-        """Fold the current peak RSS into the record (VmHWM: the process's own high-water mark)."""
+        """Fold the current peak memory into the record: the sum of the drone's processes' own
+        high-water marks (VmHWM), and of their current PSS."""
         if self.alive and self.process is not None:
-            pid = self.process.pid
-            self.peak_rss_mb = max(self.peak_rss_mb, _field_kb(f"/proc/{pid}/status", "VmHWM") / 1024.0)
-            self.peak_pss_mb = max(self.peak_pss_mb, _field_kb(f"/proc/{pid}/smaps_rollup", "Pss") / 1024.0)
+            pids = _tree(self.process.pid)
+            self.peak_rss_mb = max(self.peak_rss_mb, sum(_field_kb(f"/proc/{p}/status", "VmHWM") for p in pids) / 1024.0)
+            self.peak_pss_mb = max(self.peak_pss_mb,
+                                   sum(_field_kb(f"/proc/{p}/smaps_rollup", "Pss") for p in pids) / 1024.0)
 
     def cpu_s(self) -> float:
-        """CPU seconds (user + system) of every incarnation so far."""
-        current = _cpu_s(self.process.pid) if self.alive and self.process is not None else 0.0
+        """CPU seconds (user + system) of every incarnation so far, its processes' together."""
+        current = _tree_cpu_s(self.process.pid) if self.alive and self.process is not None else 0.0
         return self.earlier_cpu_s + current
 
     def kill(self) -> None:
-        """SIGKILL, as a crash or a power cut would."""
+        """SIGKILL to the drone's every process, as a crash or a power cut would."""
         if self.alive and self.process is not None:
             self.sample()
-            self.earlier_cpu_s += _cpu_s(self.process.pid)
+            self.earlier_cpu_s += _tree_cpu_s(self.process.pid)
+            for child in _tree(self.process.pid)[1:]:
+                _kill(child)
             self.process.send_signal(signal.SIGKILL)
             self.exit_codes.append(self.process.wait())
             self.process = None
@@ -69,7 +77,7 @@ class DroneProcess:
         """SIGTERM (its CPU so far is booked first), without waiting: many drones stop side by side."""
         if self.alive and self.process is not None:
             self.sample()
-            self.earlier_cpu_s += _cpu_s(self.process.pid)
+            self.earlier_cpu_s += _tree_cpu_s(self.process.pid)
             self.process.send_signal(signal.SIGTERM)
 
     def wait_stopped(self, deadline: float) -> int | None:
@@ -86,12 +94,36 @@ class DroneProcess:
         return code
 
 
-def _cpu_s(pid: int) -> float:
+def _tree(pid: int) -> list[int]:
+    """`pid` and its descendants (Linux /proc .../children), parents first."""
+    out, todo = [], [pid]
+    while todo:
+        current = todo.pop()
+        out.append(current)
+        try:
+            todo.extend(int(child) for child in Path(f"/proc/{current}/task/{current}/children").read_text().split())
+        except OSError:
+            pass
+    return out
+
+
+def _tree_cpu_s(pid: int) -> float:
+    """CPU seconds of `pid` and its live descendants, and of the children they have reaped."""
+    total = 0
+    for member in _tree(pid):
+        try:
+            fields = Path(f"/proc/{member}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += sum(int(value) for value in fields[11:15])  # utime, stime, cutime, cstime
+    return total / CLOCK_TICKS
+
+
+def _kill(pid: int) -> None:
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def _field_kb(path: str, key: str) -> float:
