@@ -318,7 +318,8 @@ def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
     function of the set they hold, however it arrived."""
     from drone_agent.mapping import GlobalMapBuilder
     from drone_agent.runtime.config import MappingSection
-    from drone_agent.runtime.map_service import mapping_params, to_map_hint, to_map_landmark
+    from drone_agent.runtime.map_service import mapping_params, to_map_hint
+    from drone_agent.runtime.map_worker import landmark_row, to_map_landmark
 
     builder = GlobalMapBuilder(mapping_params(MappingSection()), searcher="observer")
     landmarks, hints = [], []
@@ -328,7 +329,7 @@ def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
             hints.append(to_map_hint(record))
             continue
         assert isinstance(record, models.LandmarkDescriptor)
-        landmark = to_map_landmark(record)
+        landmark = to_map_landmark(landmark_row(record))
         assert landmark is not None
         landmarks.append(landmark)
     builder.add(landmarks)

@@ -2,15 +2,20 @@
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 from collections.abc import Callable
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
-from protocol import models
+from protocol import codec, models
+from protocol.keys import map_key
 from test_global_map_hints import strip_landmarks
 
 BOUND_S = 60.0
+SWARM = "test"
+KEY = bytes(range(32))
 
 
 def test_a_finding_is_published_when_first_or_a_quarter_larger() -> None:
@@ -45,12 +50,12 @@ def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:
             return publish
 
         for name in names:
-            services[name] = MapService(name, MappingParams(), 0.01, 1.0,
+            services[name] = MapService(name, SWARM, MappingParams(), 0.01, 1.0,
                                         lambda result, name=name: latest.__setitem__(name, result), publisher(name))
             for d in landmarks:
                 services[name].add(d)
         stop = asyncio.Event()
-        runs = [asyncio.create_task(service.run(stop)) for service in services.values()]
+        runs = [asyncio.create_task(service.run(stop, KEY)) for service in services.values()]
         loop = asyncio.get_running_loop()
         deadline = loop.time() + BOUND_S
         while loop.time() < deadline:
@@ -62,8 +67,43 @@ def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:
         return latest
 
     latest = asyncio.run(fleet())
-    assert len({result.map.digest for result in latest.values()}) == 1
+    assert len({result.digest for result in latest.values()}) == 1
     result = next(iter(latest.values()))
-    assert len({frame.root for frame in result.map.frames.values()}) == 1
-    assert sum(stats.accepted for stats in result.map.pairs.values()) >= 3
-    assert all(len(r.snapshot.frames) == 4 for r in latest.values())
+    assert len({frame.root for frame in result.frames.values()}) == 1
+    assert sum(stats.accepted for stats in result.pairs.values()) >= 3
+    for name, r in latest.items():
+        assert len(r.aligned) == 4 and r.snapshot is not None
+        sealed = codec.decode(r.snapshot, KEY, swarm=SWARM, keyexpr=map_key(SWARM, name))
+        assert isinstance(sealed, models.GlobalMap) and sealed.map_hash == r.digest and len(sealed.frames) == 4
+
+
+def test_a_killed_map_worker_is_replaced_and_refilled_with_everything_sent() -> None:
+    async def scenario() -> tuple[list[MapResult], int]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        results: list[MapResult] = []
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append)
+        for d in landmarks[:-1]:
+            service.add(d)
+        stop = asyncio.Event()
+        run = asyncio.create_task(service.run(stop, KEY))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + BOUND_S
+        while not results and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        assert service.worker is not None and service.worker.pid is not None
+        os.kill(service.worker.pid, signal.SIGKILL)  # the worker this test's service started
+        await asyncio.sleep(0.2)
+        service.add(landmarks[-1])
+        while len(results) < 2 and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        restarts = service.worker.restarts
+        stop.set()
+        await run
+        return results, restarts
+
+    results, restarts = asyncio.run(scenario())
+    everything = len(strip_landmarks())
+    assert len(results) == 2 and restarts == 1
+    assert results[0].landmarks == everything - 1
+    assert results[1].landmarks == everything  # the new worker got the first batch again, then the last one
+    assert results[1].frames.keys() == results[0].frames.keys()

@@ -109,7 +109,7 @@ class Agent:
         )
         replay = not self.camera.live
         self.poses = PoseFeed(make_estimator(config.mavlink.estimator), capacity=1 << 17 if replay else 4096)
-        self.map = MapService(self.id, mapping_params(config.mapping), config.mapping.rebuild_interval_s,
+        self.map = MapService(self.id, self.swarm, mapping_params(config.mapping), config.mapping.rebuild_interval_s,
                               config.mapping.build_share, self._map_built, self._hint_found)
         self.own_landmarks = 0
         self.peer_landmarks = 0
@@ -168,7 +168,7 @@ class Agent:
                  self.own_landmarks, self.peer_landmarks)
         tasks = [
             asyncio.create_task(self._frames(stop), name="frames"),
-            asyncio.create_task(self.map.run(stop), name="map"),
+            asyncio.create_task(self.map.run(stop, self._key), name="map"),
             asyncio.create_task(self._flush_peers_forever(stop), name="state"),
             asyncio.create_task(keep_watchdog(self.notifier, stop), name="watchdog"),
         ]
@@ -386,16 +386,15 @@ class Agent:
     # --- what operators see -------------------------------------------------------------------
 
     def _map_built(self, result: MapResult) -> None:
-        log.debug("map rebuilt hash=%s landmarks=%d fused=%d in %.2fs", result.map.digest,
-                  result.landmarks, len(result.snapshot.landmarks), result.build_s)
+        log.debug("map rebuilt hash=%s landmarks=%d fused=%d in %.2fs", result.digest,
+                  result.landmarks, result.fused, result.build_s)
 
     def status(self) -> models.Status:
         """The agent's status as operators and the simulator read it."""
         loop = asyncio.get_running_loop()
         latest = self.map.latest
-        snapshot = latest.snapshot if latest is not None else None
-        aligned = tuple(sorted(o for o in (snapshot.frames if snapshot else {}) if o != self.id))
-        known = set(latest.map.frames) - {self.id} if latest is not None else set()
+        aligned = tuple(sorted(o for o in (latest.aligned if latest else ()) if o != self.id))
+        known = set(latest.frames) - {self.id} if latest is not None else set()
         if not aligned:
             alignment = models.Alignment.ALONE
         elif set(aligned) >= known:
@@ -414,15 +413,15 @@ class Agent:
             uptime_s=max(0.0, loop.time() - self._started_at),
             own_landmarks=self.own_landmarks,
             peer_landmarks=self.peer_landmarks,
-            fused_landmarks=len(snapshot.landmarks) if snapshot else 0,
+            fused_landmarks=latest.fused if latest else 0,
             peers_seen=tuple(sorted(self._driver.core.peers)) if self._driver else (),
             alignment=alignment,
-            consensus_origin=snapshot.consensus_origin if snapshot else None,
+            consensus_origin=latest.consensus_origin if latest else None,
             aligned_origins=aligned,
             traffic=link.traffic() if link is not None else {},
             rejected={reason[:32]: count for reason, count in rejected.items()},
             sources=self._source_health(),
-            map_hash=latest.map.digest if latest is not None else "",
+            map_hash=latest.digest if latest is not None else "",
             position=position,
         )
 
@@ -447,9 +446,12 @@ class Agent:
 
     def _serve_map(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
         latest = self.map.latest
-        if latest is None:
+        if latest is None or latest.snapshot is None:
             return []
-        return self._reply(map_key(self.swarm, self.id), latest.snapshot, query)
+        key = map_key(self.swarm, self.id)
+        if wants_json(query.parameters):  # rare (operators' tools): decode the sealed snapshot for it
+            return self._reply(key, self._decode(key, latest.snapshot), query)
+        return [(key, latest.snapshot)]
 
     def _serve_image(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
         """One own landmark's JPEG, for a concrete key only: a wildcard never dumps every image."""

@@ -1,0 +1,286 @@
+"""The global-map builder in a process of its own, and the handle the agent keeps on it.
+
+A rebuild is seconds of pure Python. In a thread of the agent it held the GIL that the event loop
+(MAVLink, camera frames, gossip) needs: at nice 10 on a crowded machine the OS parked it while it
+held the lock, and the loop waited (py-spy --gil at 50 drones: the map thread held the GIL 19 % of
+the time for 8 % of the CPU). In its own process it takes only the CPU the OS gives it, and on a
+multi-core drone it builds on another core.
+
+`python -m drone_agent.runtime.map_worker` reads requests on stdin and answers on stdout, each a
+pickle framed by its 8-byte length: first the setup, then one build per (landmarks, hints) batch.
+Only the agent that started it talks to it, through `MapWorker`.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import pickle
+import struct
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import BinaryIO
+
+import numpy as np
+
+from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, Model, PairStats
+from drone_agent.mapping.frame_graph import OriginFrame
+from drone_agent.mapping.hints import PairHint
+from drone_agent.runtime.logging_setup import configure_logging
+from protocol import codec, models
+
+log = logging.getLogger(__name__)
+
+MAP_SCHEME = "hsv888"
+MAP_PROCESS_NICE = 10
+CLOSE_WAIT_S = 2.0
+FRAME_HEADER = struct.Struct(">Q")
+Pair = tuple[str, str]
+Matches = tuple[tuple[int, int], ...]
+# A descriptor as the worker needs it: (origin, seq, position, sigma, scheme, histogram). Plain tuples
+# pickle in C; pydantic models took 16 s to unpickle 7000 fused landmarks.
+LandmarkRow = tuple[str, int, tuple[float, float, float], float, str, bytes]
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What the worker needs once: whose map it builds, how, and the key that seals its snapshots."""
+
+    agent: str
+    swarm: str
+    key: bytes
+    params: MappingParams
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """One finished build: what the agent reports and serves, and what the build cost."""
+
+    digest: str
+    frames: dict[str, OriginFrame]
+    pairs: dict[Pair, PairStats]
+    consensus_origin: str
+    aligned: tuple[str, ...]  # origins in the agent's own component (its snapshot's frames)
+    fused: int  # fused landmarks in the snapshot
+    snapshot: bytes | None  # the snapshot encoded and signed for the wire; None if over the cap
+    landmarks: int
+    build_s: float
+    build_cpu_s: float  # the worker's own CPU time: what the build really took from the machine
+    findings: dict[Pair, Matches]
+    unsupported: int  # descriptors skipped so far for a histogram scheme the map cannot compare
+
+
+def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
+    """The part of a descriptor the map uses, as a plain tuple."""
+    return (descriptor.origin, descriptor.seq, descriptor.position, descriptor.sigma, descriptor.scheme,
+            descriptor.histogram)
+
+
+def to_map_landmark(row: LandmarkRow) -> MapLandmark | None:
+    """The mapping layer's view of a descriptor; None for histogram schemes the map cannot compare."""
+    origin, seq, position, _sigma, scheme, histogram = row
+    if scheme != MAP_SCHEME:
+        return None
+    return MapLandmark(origin, seq, np.array(position, dtype=np.float64), np.frombuffer(histogram, dtype=np.uint8))
+
+
+def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
+             full_rotation: bool) -> models.GlobalMap:
+    """The part of the map in `agent`'s connected component, in its consensus frame.
+
+    A fused landmark's sigma is its sources' smallest sigma over sqrt(n): averaging n independent
+    sightings. The full rotation is sent only for the 6-DoF model; yaw says it all otherwise.
+    """
+    own = built.frames.get(agent)
+    root = own.root if own is not None else agent
+    frames = {}
+    for origin, frame in sorted(built.frames.items()):
+        if frame.root != root:
+            continue
+        transform = frame.root_from_origin
+        x, y, z = (float(v) for v in transform.translation)
+        rotation = tuple(float(v) for v in transform.rotation.reshape(-1)) if full_rotation else None
+        frames[origin] = models.FramePose(x=x, y=y, z=z, yaw=math.remainder(transform.yaw, math.tau),
+                                          rotation=rotation)  # type: ignore[arg-type]
+    fused = tuple(
+        models.FusedLandmark(
+            position=tuple(float(v) for v in lm.position),  # type: ignore[arg-type]
+            sigma=min(sigmas.get(source, 0.0) for source in lm.sources) / math.sqrt(len(lm.sources)),
+            sources=tuple(models.LandmarkRef(origin=o, seq=s) for o, s in lm.sources),
+        )
+        for lm in built.landmarks
+        if lm.frame == root
+    )
+    return models.GlobalMap(agent=agent, consensus_origin=root, map_hash=built.digest, frames=frames,
+                            landmarks=fused)
+
+
+class MapBuilding:
+    """The worker's state: the builder and what it was fed. Pure: no process, no I/O."""
+
+    def __init__(self, setup: Setup) -> None:
+        self.setup = setup
+        self._builder = GlobalMapBuilder(setup.params, searcher=setup.agent)
+        self._full_rotation = setup.params.model is Model.RIGID6
+        self._sigmas: dict[tuple[str, int], float] = {}
+        self._held = 0
+        self._unsupported = 0
+        self._too_large_logged = False
+
+    def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
+        """Take a batch in and rebuild."""
+        started, started_cpu = time.perf_counter(), time.process_time()
+        landmarks = []
+        for row in rows:
+            landmark = to_map_landmark(row)
+            if landmark is None:
+                self._unsupported += 1
+                continue
+            self._sigmas[landmark.key] = row[3]
+            landmarks.append(landmark)
+        self._held += self._builder.add(landmarks)
+        self._builder.add_hints(hints)
+        built = self._builder.build()
+        wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
+        findings = self._builder.findings(models.MAX_HINT_MATCHES)
+        return MapResult(built.digest, built.frames, built.pairs, wire.consensus_origin, tuple(wire.frames),
+                         len(wire.landmarks), self._seal(wire), self._held, time.perf_counter() - started,
+                         time.process_time() - started_cpu, findings, self._unsupported)
+
+    def _seal(self, wire: models.GlobalMap) -> bytes | None:
+        try:
+            return codec.encode(wire, self.setup.key, swarm=self.setup.swarm)
+        except ValueError as error:  # over the map cap: the map is still built, only not served
+            if not self._too_large_logged:
+                self._too_large_logged = True
+                log.warning("map snapshot not served: %s", error)
+            return None
+
+
+# --- framing: both ends -------------------------------------------------------------------------
+
+def frame(obj: object) -> bytes:
+    """One message on the pipe: its pickle, after its length."""
+    body = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return FRAME_HEADER.pack(len(body)) + body
+
+
+def read_frame(stream: BinaryIO) -> object | None:
+    """The next message from a blocking stream; None at a clean end of stream."""
+    header = stream.read(FRAME_HEADER.size)
+    if len(header) < FRAME_HEADER.size:
+        return None
+    (size,) = FRAME_HEADER.unpack(header)
+    return pickle.loads(stream.read(size))
+
+
+def serve(requests: BinaryIO, replies: BinaryIO) -> None:
+    """The worker's loop: the setup, then a result for every batch, until the agent closes the pipe."""
+    setup = read_frame(requests)
+    if not isinstance(setup, Setup):
+        raise SystemExit("map worker: the first message must be the setup")
+    building = MapBuilding(setup)
+    while (request := read_frame(requests)) is not None:
+        rows, hints = request  # type: ignore[misc]
+        replies.write(frame(building.build(rows, hints)))
+        replies.flush()
+
+
+def main() -> None:
+    try:
+        os.nice(MAP_PROCESS_NICE)  # the map yields the CPU to the agent's sources and network
+    except OSError:
+        pass
+    configure_logging("INFO")  # on the agent's stderr, in its format
+    replies = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
+    try:
+        serve(sys.stdin.buffer, replies)
+    except (KeyboardInterrupt, BrokenPipeError):  # Ctrl-C in the agent's terminal, or the agent is gone
+        pass
+
+
+# --- the agent's side -----------------------------------------------------------------------------
+
+class MapWorker:
+    """The agent's handle on its worker process: start it, ask for builds, close it.
+
+    If the process dies (killed, out of memory), the next build starts a new one and feeds it
+    everything sent so far, so no landmark or hint is lost to a crash.
+    """
+
+    def __init__(self, setup: Setup) -> None:
+        self.setup = setup
+        self.restarts = 0
+        self._process: asyncio.subprocess.Process | None = None
+        self._sent_rows: list[LandmarkRow] = []
+        self._sent_hints: list[PairHint] = []
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid if self._process is not None else None
+
+    async def build(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
+        """Send a batch and wait for its build; a dead worker is replaced and refilled once."""
+        self._sent_rows.extend(rows)
+        self._sent_hints.extend(hints)
+        if self._process is None:
+            await self._start()
+            rows, hints = self._sent_rows, self._sent_hints
+        try:
+            return await self._ask(rows, hints)
+        except (ConnectionError, asyncio.IncompleteReadError) as error:
+            code = await self._reap()
+            log.error("map worker died (exit %s: %r); restarting it with %d landmarks and %d hints",
+                      code, error, len(self._sent_rows), len(self._sent_hints))
+            self.restarts += 1
+            await self._start()
+            return await self._ask(self._sent_rows, self._sent_hints)
+
+    async def close(self) -> None:
+        """End the worker: it exits when its stdin closes, or is killed after CLOSE_WAIT_S (state is
+        all in the agent's SQLite, so a build cut short loses nothing)."""
+        process, self._process = self._process, None
+        if process is None:
+            return
+        if process.stdin is not None:
+            process.stdin.close()
+        try:
+            await asyncio.wait_for(process.wait(), CLOSE_WAIT_S)
+        except TimeoutError:
+            process.kill()
+            await process.wait()
+
+    async def _start(self) -> None:
+        self._process = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "drone_agent.runtime.map_worker",
+            stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
+        assert self._process.stdin is not None
+        self._process.stdin.write(frame(self.setup))
+
+    async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
+        process = self._process
+        assert process is not None and process.stdin is not None and process.stdout is not None
+        process.stdin.write(frame((rows, hints)))
+        await process.stdin.drain()
+        (size,) = FRAME_HEADER.unpack(await process.stdout.readexactly(FRAME_HEADER.size))
+        result = pickle.loads(await process.stdout.readexactly(size))
+        assert isinstance(result, MapResult)
+        return result
+
+    async def _reap(self) -> int | None:
+        process, self._process = self._process, None
+        if process is None:
+            return None
+        if process.returncode is None:
+            process.kill()
+        return await process.wait()
+
+
+if __name__ == "__main__":
+    # Run as the package module, not as __main__: pickles name their classes by module.
+    from drone_agent.runtime import map_worker
+    map_worker.main()
