@@ -86,10 +86,13 @@ def test_a_live_buffer_keeps_the_newest_frames_for_a_lagging_pipeline_and_a_read
 
     async def lagging() -> list[Frame]:
         source = CameraSource("sim", live=True, buffer=4, reader=reader)
+        assert source.has_room()
         source.start()
         frames = []
         try:
             await asyncio.to_thread(handed.wait, 10.0)
+            await asyncio.sleep(0)  # the last hand-over reaches the loop
+            assert not source.has_room()  # four frames wait: a fifth would drop one
             async with asyncio.timeout(10):
                 async for frame in source.frames():  # ends: the reader said it has no more
                     frames.append(frame)
@@ -97,6 +100,7 @@ def test_a_live_buffer_keeps_the_newest_frames_for_a_lagging_pipeline_and_a_read
             source.stop()
         assert source.health.state == "stopped" and source.health.reconnects == 0
         assert source.health.frames == 12 and source.health.dropped == 8
+        assert source.has_room()  # everything was taken
         return frames
 
     assert [f.index for f in asyncio.run(lagging())] == [8, 9, 10, 11]

@@ -408,6 +408,23 @@ def test_sim_camera_paces_frames_on_its_clock_and_renders_the_route(world_file: 
         next(cam.frames(fps=0.0, stop=stop))
 
 
+def test_sim_camera_renders_only_frames_the_agent_can_take(world_file: Path) -> None:
+    ticks = iter(np.arange(0.0, 100.0, 0.02) + 1000.0)
+    route = assign_routes(area_layout(4), seed=11, duration_s=60.0)[0]
+    cam = SimCamera(world_file, route, Camera.from_hfov(160, 120), clock=lambda: float(next(ticks)),
+                    boot_time=990.0)
+    room = iter([True, False, False, True, False, True])
+    stop = threading.Event()
+    times = []
+    for _, t in cam.frames(fps=10.0, stop=stop, wanted=lambda: next(room)):
+        times.append(t)
+        if len(times) == 3:
+            stop.set()
+    assert cam.skipped == 3
+    lateness = np.array(times) - (1000.0 + np.array([0.0, 0.3, 0.5]))  # the skipped slots stay empty
+    assert np.all(lateness >= -1e-9) and np.all(lateness < 0.1), times
+
+
 def test_sim_camera_exposure_wanders_within_its_jitter(world_file: Path) -> None:
     route = assign_routes(area_layout(4), seed=11, duration_s=60.0)[0]
     steady = SimCamera(world_file, route, Camera.from_hfov(160, 120), exposure_jitter=0.0)

@@ -130,6 +130,13 @@ class CameraSource:
         self._thread = threading.Thread(target=self._run, name=f"camera:{self.source}", daemon=True)
         self._thread.start()
 
+    def has_room(self) -> bool:
+        """True while the buffer can take a frame without dropping one (read from any thread).
+
+        A simulated camera asks before it renders: a frame the pipeline would never take costs a
+        laptop running 50 drones as much as one it does."""
+        return self._queue.qsize() < self._buffer
+
     def stop(self) -> None:
         """Ask the reader to stop and wait for it (bounded)."""
         self._stop.set()

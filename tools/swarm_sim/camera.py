@@ -39,6 +39,7 @@ class SimCamera:
         self.clock = clock
         self.boot_time = clock() if boot_time is None else boot_time
         self._rendered = 0
+        self.skipped = 0  # frames not rendered because the agent could not have taken them
 
     def _release_world_pages(self) -> None:
         """Unmap the world pages this process touched (they stay in the shared page cache).
@@ -67,8 +68,15 @@ class SimCamera:
             return frame
         return cv2.convertScaleAbs(frame, alpha=self.exposure_gain(route_t))
 
-    def frames(self, fps: float, stop: threading.Event) -> Iterator[tuple[np.ndarray, float]]:
-        """(image, capture time on the clock) at `fps` until `stop` is set; a late frame is skipped, not queued."""
+    def frames(self, fps: float, stop: threading.Event,
+               wanted: Callable[[], bool] = lambda: True) -> Iterator[tuple[np.ndarray, float]]:
+        """(image, capture time on the clock) at `fps` until `stop` is set; a late frame is skipped, not queued.
+
+        A frame is rendered only if `wanted()` says the agent can take it: with its buffer full, the
+        agent would drop a frame for it anyway. It takes as many frames as before (as fast as it
+        can); when it lags it misses the newest frames instead of the oldest buffered one, and
+        50 drones on a laptop do not spend a third of their rendering on frames nobody sees.
+        """
         if not 0 < fps <= 240:
             raise ValueError(f"fps must be in (0, 240], got {fps}")
         period = 1.0 / fps
@@ -78,7 +86,10 @@ class SimCamera:
             if now < due:
                 stop.wait(due - now)
                 continue
-            yield self.frame_at(now - self.boot_time), now
+            if wanted():
+                yield self.frame_at(now - self.boot_time), now
+            else:
+                self.skipped += 1
             due += period
             if self.clock() - due > period:
                 due = self.clock() + period

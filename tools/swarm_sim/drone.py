@@ -14,6 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import asyncio  # noqa: E402
 import json  # noqa: E402
+import logging  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
@@ -34,6 +35,8 @@ from tools.swarm_sim.camera import SimCamera  # noqa: E402
 from tools.swarm_sim.fleet import DronePlan, plan_fleet  # noqa: E402
 from tools.swarm_sim.render import Camera  # noqa: E402
 from tools.swarm_sim.runfile import RunFile  # noqa: E402
+
+log = logging.getLogger("tools.swarm_sim.drone")
 
 
 # A live camera: frames come at the scenario's rate whether or not the agent keeps up. Fifty agents on
@@ -96,7 +99,8 @@ async def fly(run: RunFile, name: str) -> None:
                            seed=plan.index)
     end_time = boot_time + scenario.duration_s
     source = CameraSource("sim", live=True, fps=scenario.fps, buffer=CAMERA_BUFFER_FRAMES,
-                          reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop), end_time))
+                          reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop, source.has_room),
+                                                      end_time))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -110,6 +114,7 @@ async def fly(run: RunFile, name: str) -> None:
         finally:
             hardware_stop.set()
             autopilot.join(timeout=5.0)
+            log.info("sim camera skipped %d frames the agent's full buffer could not take", sim_camera.skipped)
 
 
 def main(argv: list[str] | None = None) -> int:
