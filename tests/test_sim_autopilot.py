@@ -187,12 +187,39 @@ def test_autopilot_keeps_streaming_while_nobody_listens_and_a_late_receiver_hear
     assert {"ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU"} <= {m.get_type() for m in heard}
 
 
+def test_a_landed_autopilot_streams_at_its_ground_rates() -> None:
+    model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), SILENT, np.random.default_rng(0), 60.0)
+    port = _free_udp_port()
+    stop = threading.Event()
+    boot = time.monotonic()
+    ground = StreamRates(heartbeat=1.0, attitude=2.0, highres_imu=2.0, local_position_ned=2.0)
+    autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=5, boot_time=boot,
+                              rates=StreamRates(attitude=20.0), landing=boot + 1.5, ground_rates=ground)
+    collector: dict[str, list[Any]] = {}
+    reader = threading.Thread(target=lambda: collector.setdefault("msgs", _collect(port, 5.0)))
+    reader.start()
+    time.sleep(0.3)
+    autopilot.start()
+    try:
+        reader.join(10.0)
+    finally:
+        stop.set()
+        autopilot.join(5.0)
+    stamps = np.array([m.time_boot_ms / 1000.0 for m in collector["msgs"] if m.get_type() == "ATTITUDE"])
+    flying = stamps[stamps < 1.4]
+    landed = stamps[stamps >= 2.6]  # the switch comes at the first batch of ticks after landing
+    assert len(flying) >= 15 and np.all(np.diff(flying) < 0.1)
+    assert len(landed) >= 2 and np.all(np.diff(landed) == pytest.approx(0.5, abs=0.01))
+
+
 def test_autopilot_rejects_bad_settings() -> None:
     model = TelemetryModel.create(_route(), StartFrame(0.0, 0.0, 0.0), SILENT, np.random.default_rng(0), 10.0)
     with pytest.raises(ValueError):
         FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), system_id=0)
     with pytest.raises(ValueError):
         FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), rates=StreamRates(attitude=0.0))
+    with pytest.raises(ValueError):
+        FakeAutopilot(model, "udpout:127.0.0.1:9", threading.Event(), ground_rates=StreamRates(heartbeat=0.0))
 
 
 def test_tick_schedule_keeps_every_rate_exact_and_orients_before_positions() -> None:

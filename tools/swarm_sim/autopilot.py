@@ -60,6 +60,9 @@ class StreamRates:
                 "LOCAL_POSITION_NED": self.local_position_ned}
 
 
+GROUND_RATES = StreamRates(heartbeat=1.0, attitude=1.0, highres_imu=1.0, local_position_ned=1.0)  # landed
+
+
 @dataclass(frozen=True, eq=False)
 class DriftWalk:
     """A seeded random walk of the position estimate, sampled every step_s and interpolated: pure in t."""
@@ -179,17 +182,23 @@ class FakeAutopilot:
     Route time t = clock() - boot_time (default: the clock when the thread starts), so a camera on the same
     clock and boot_time renders the same instant; time_boot_ms is t in milliseconds. A tick's messages
     describe its due instant and share one datagram; a tick found more than one period late is dropped
-    (counted in `skipped`), so a stalled autopilot never bursts stale samples.
+    (counted in `skipped`), so a stalled autopilot never bursts stale samples. From `landing` (a clock
+    time) on it streams at `ground_rates`: a landed drone's agent needs no 10 Hz poses, and 50 of them
+    streaming on a laptop took a third of a core from the map builds that follow the flights.
     """
 
     def __init__(self, model: TelemetryModel, address: str, stop: threading.Event, system_id: int = 1,
                  rates: StreamRates | None = None, clock: Callable[[], float] = time.monotonic,
-                 boot_time: float | None = None, seed: int = 0) -> None:
+                 boot_time: float | None = None, seed: int = 0, landing: float = math.inf,
+                 ground_rates: StreamRates = GROUND_RATES) -> None:
         if not 1 <= system_id <= 255:
             raise ValueError(f"system_id must be 1..255, got {system_id}")
         self.rates = rates or StreamRates()
-        if any(not (0 < rate <= 1000) for rate in self.rates.as_dict().values()):
-            raise ValueError(f"stream rates must be in (0, 1000] Hz, got {self.rates}")
+        self.ground_rates = ground_rates
+        for stream_rates in (self.rates, ground_rates):
+            if any(not (0 < rate <= 1000) for rate in stream_rates.as_dict().values()):
+                raise ValueError(f"stream rates must be in (0, 1000] Hz, got {stream_rates}")
+        self.landing = landing
         self.model, self.address, self.stop, self.system_id = model, address, stop, system_id
         self.clock, self.boot_time, self.seed = clock, boot_time, seed
         self.sent: Counter[str] = Counter()
@@ -220,10 +229,13 @@ class FakeAutopilot:
             "HIGHRES_IMU": lambda pose: mav.highres_imu_send(**self.model.highres_imu(pose, rng)),
             "LOCAL_POSITION_NED": lambda pose: mav.local_position_ned_send(**self.model.local_position_ned(pose, rng)),
         }
-        periods = {name: 1.0 / rate for name, rate in self.rates.as_dict().items()}
-        first = self.clock()
-        schedule = tick_schedule(self.rates)
+        rates, first = self.rates, self.clock()
+        schedule = tick_schedule(rates)
         while not self.stop.is_set():
+            if rates is self.rates and self.clock() >= self.landing:
+                rates, first = self.ground_rates, self.clock()
+                schedule = tick_schedule(rates)
+            periods = {name: 1.0 / rate for name, rate in rates.as_dict().items()}
             ticks = []  # (due on the clock, streams, one datagram), PREPARE_S of them at a time
             for offset, names in _until(schedule, PREPARE_S):
                 due = first + offset

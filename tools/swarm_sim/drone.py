@@ -92,12 +92,12 @@ async def fly(run: RunFile, name: str) -> None:
     hardware_stop = threading.Event()
     rates = StreamRates(heartbeat=1.0, attitude=scenario.telemetry_hz, highres_imu=scenario.telemetry_hz,
                         local_position_ned=scenario.telemetry_hz)
+    end_time = boot_time + scenario.duration_s
     autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{node.mavlink_port}", hardware_stop,
                               system_id=plan.index % 255 + 1, rates=rates, clock=time.time,
-                              boot_time=boot_time, seed=plan.index)
+                              boot_time=boot_time, seed=plan.index, landing=end_time)
     sim_camera = SimCamera(run.world, plan.route, camera, clock=time.time, boot_time=boot_time,
                            seed=plan.index)
-    end_time = boot_time + scenario.duration_s
     source = CameraSource("sim", live=True, fps=scenario.fps, buffer=CAMERA_BUFFER_FRAMES,
                           reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop, source.has_room),
                                                       end_time))
