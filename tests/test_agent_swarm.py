@@ -26,7 +26,7 @@ from agent_harness import (
     write_key,
 )
 
-from drone_agent.perception.descriptor import correlation_matrix
+from drone_agent.perception.similarity import correlation_matrix
 from drone_agent.runtime.config import PerceptionSection
 from protocol import codec, models
 from protocol.keys import KeyKind

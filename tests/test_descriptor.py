@@ -5,7 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drone_agent.perception.descriptor import colour_histogram, correlation_matrix, landmark_histogram, normalised
+from drone_agent.perception.descriptor import colour_histogram, landmark_histogram
+from drone_agent.perception.similarity import correlation_matrix, normalised
 
 
 def test_correlation_matches_opencv_histcmp_correl() -> None:

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drone_agent.perception.descriptor import normalised
+from drone_agent.perception.similarity import normalised
 from drone_agent.perception.duplicates import DuplicateFilter
 
 

@@ -11,7 +11,7 @@ from drone_agent.mapping.matching import (
     match_candidates,
 )
 from drone_agent.mapping.synthetic import random_histograms
-from drone_agent.perception.descriptor import normalised
+from drone_agent.perception.similarity import normalised
 
 
 def noisy_copies(rng: np.random.Generator, hists: np.ndarray, sigma: float) -> np.ndarray:

@@ -67,7 +67,7 @@ from drone_agent.mapping.synthetic import (
     random_world,
 )
 from drone_agent.mapping.transform import RigidTransform
-from drone_agent.perception.descriptor import normalised
+from drone_agent.perception.similarity import normalised
 from drone_agent.runtime.config import MappingSection
 from drone_agent.runtime.map_service import mapping_params
 

@@ -15,7 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drone_agent.perception.descriptor import SCHEMES, colour_histogram, correlation_matrix
+from drone_agent.perception.descriptor import SCHEMES, colour_histogram
+from drone_agent.perception.similarity import correlation_matrix
 from drone_agent.perception.detector import LandmarkCandidate, LandmarkDetector
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "phantom3-village"

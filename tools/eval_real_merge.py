@@ -29,7 +29,8 @@ from drone_agent.mapping.landmark import MapLandmark  # noqa: E402
 from drone_agent.mapping.params import MappingParams  # noqa: E402
 from drone_agent.mapping.ransac import robust_align  # noqa: E402
 from drone_agent.mapping.transform import RigidTransform  # noqa: E402
-from drone_agent.perception.descriptor import correlation_matrix, landmark_histogram  # noqa: E402
+from drone_agent.perception.descriptor import landmark_histogram  # noqa: E402
+from drone_agent.perception.similarity import correlation_matrix  # noqa: E402
 from drone_agent.perception.detector import LandmarkDetector  # noqa: E402
 from drone_agent.perception.frames import Grid  # noqa: E402
 from tools.eval_descriptor import ground_plane, project  # noqa: E402

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.perception.descriptor import normalised
+from drone_agent.perception.similarity import normalised
 
 
 @dataclass(frozen=True)

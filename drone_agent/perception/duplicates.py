@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.perception.descriptor import HISTOGRAM_BINS, normalised
+from drone_agent.perception.descriptor import HISTOGRAM_BINS
+from drone_agent.perception.similarity import normalised
 
 
 @dataclass(frozen=True)
