@@ -6,9 +6,12 @@ import os
 import signal
 from collections.abc import Callable
 
+import pytest
+
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
+from drone_agent.runtime.map_worker import MapWorker, Setup, landmark_row
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import strip_landmarks
@@ -107,3 +110,23 @@ def test_a_killed_map_worker_is_replaced_and_refilled_with_everything_sent() -> 
     assert results[0].landmarks == everything - 1
     assert results[1].landmarks == everything  # the new worker got the first batch again, then the last one
     assert results[1].frames.keys() == results[0].frames.keys()
+
+
+def test_the_map_worker_ignores_signals_and_ends_when_its_agent_closes_it() -> None:
+    async def scenario() -> tuple[int, int, int]:
+        rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
+        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        first = await worker.build(rows, [])
+        assert worker.pid is not None
+        pid = worker.pid
+        for signum in (signal.SIGTERM, signal.SIGINT):  # systemd stopping the unit, Ctrl-C in a terminal
+            os.kill(pid, signum)
+        again = await worker.build([], [])
+        assert again.digest == first.digest and worker.pid == pid
+        await worker.close()
+        return pid, worker.restarts, first.landmarks
+
+    pid, restarts, held = asyncio.run(scenario())
+    assert restarts == 0 and held == len(strip_landmarks())
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # closed and reaped

@@ -17,6 +17,7 @@ import logging
 import math
 import os
 import pickle
+import signal
 import struct
 import sys
 import time
@@ -190,6 +191,10 @@ def serve(requests: BinaryIO, replies: BinaryIO) -> None:
 
 
 def main() -> None:
+    # Its lifetime is the agent's: it ends when its stdin closes. Ctrl-C in a terminal or systemd's
+    # SIGTERM to the whole unit must not kill it under a build the agent is waiting for.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         os.nice(MAP_PROCESS_NICE)  # the map yields the CPU to the agent's sources and network
     except OSError:
@@ -199,7 +204,7 @@ def main() -> None:
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
     try:
         serve(sys.stdin.buffer, replies)
-    except (KeyboardInterrupt, BrokenPipeError):  # Ctrl-C in the agent's terminal, or the agent is gone
+    except BrokenPipeError:  # the agent is gone
         pass
 
 
