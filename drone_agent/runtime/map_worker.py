@@ -71,7 +71,6 @@ class MapResult:
     build_s: float
     build_cpu_s: float  # the worker's own CPU time: what the build really took from the machine
     findings: dict[Pair, Matches]
-    unsupported: int  # descriptors skipped so far for a histogram scheme the map cannot compare
 
 
 def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
@@ -128,7 +127,7 @@ class MapBuilding:
         self._full_rotation = setup.params.model is Model.RIGID6
         self._sigmas: dict[tuple[str, int], float] = {}
         self._held = 0
-        self._unsupported = 0
+        self._unsupported: set[str] = set()  # histogram schemes seen that the map cannot compare
         self._too_large_logged = False
 
     def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
@@ -138,7 +137,10 @@ class MapBuilding:
         for row in rows:
             landmark = to_map_landmark(row)
             if landmark is None:
-                self._unsupported += 1
+                if row[4] not in self._unsupported:
+                    self._unsupported.add(row[4])
+                    log.warning("landmarks of histogram scheme %r are held but not mapped (the map compares %s)",
+                                row[4][:32], MAP_SCHEME)
                 continue
             self._sigmas[landmark.key] = row[3]
             landmarks.append(landmark)
@@ -149,7 +151,7 @@ class MapBuilding:
         findings = self._builder.findings(models.MAX_HINT_MATCHES)
         return MapResult(built.digest, built.frames, built.pairs, wire.consensus_origin, tuple(wire.frames),
                          len(wire.landmarks), self._seal(wire), self._held, time.perf_counter() - started,
-                         time.process_time() - started_cpu, findings, self._unsupported)
+                         time.process_time() - started_cpu, findings)
 
     def _seal(self, wire: models.GlobalMap) -> bytes | None:
         try:
