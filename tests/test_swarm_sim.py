@@ -12,6 +12,8 @@ from typing import Any
 
 import pytest
 
+from drone_agent.runtime.map_service import MAX_FALSE_ALARMS
+from tools import eval_run_merge
 from tools.swarm_sim.cli import plan_run
 from tools.swarm_sim.runfile import RunFile
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
@@ -138,7 +140,7 @@ def test_sigterm_stops_the_run_and_every_drone_it_started(tmp_path: Path) -> Non
     assert drone_pids(out.resolve()) == set()
 
 
-def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:
+def test_five_agents_converge_on_an_accurate_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Four-minute flights: the 2-minute default aligned 5 of 5 within 1 deg on a quiet machine (0.59 deg),
     but 1.41 deg with the machine busy (frames skipped, fewer landmarks); four minutes hold under load."""
     code, report, output = run_sim(tmp_path, "agents = 5\nduration_s = 240\nbase_port = 18600\n")
@@ -149,6 +151,9 @@ def test_five_agents_converge_on_an_accurate_map(tmp_path: Path) -> None:
     assert report["convergence_after_last_landmark_s"] <= 10.0
     assert_accurate(report)
     assert (tmp_path / "run" / "map.png").stat().st_size > 10_000
+    eval_run_merge.main([str(tmp_path / "run"), "--max-false-alarms", str(MAX_FALSE_ALARMS)])
+    rebuilt = capsys.readouterr().out  # offline, from d000's records, at the agents' own setting
+    assert f"aligned {report['accuracy']['aligned_origins']}/5" in rebuilt and "wrong frames 0" in rebuilt, rebuilt
 
 
 def test_partition_healed_and_agent_killed_lose_nothing(tmp_path: Path) -> None:

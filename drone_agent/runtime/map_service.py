@@ -23,6 +23,12 @@ log = logging.getLogger(__name__)
 __all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint", "worth_publishing"]
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
+# The a-contrario bound per pair, Bonferroni-corrected for the 49 pairs a searcher of a 50-drone swarm
+# tests (1 / 49). At 1.0 one 50-drone run accepted a 7-inlier edge that chance explains 0.64 times and
+# put an origin 162 degrees off. Rebuilt offline from eight 50-drone runs' records
+# (tools/eval_run_merge.py): that origin is refused, 174 origins aligned in all against 180, frames off
+# by over 5 deg or 10 m 30 against 33; 10 and 25 drones unchanged (every origin aligned, same errors).
+MAX_FALSE_ALARMS = 0.02
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -30,12 +36,13 @@ def mapping_params(section: object) -> MappingParams:
 
     Candidates are every landmark's best match either way (not mutual-best), and a pair whose yaw its
     matches pin down to no better than 1 degree (a shared corner) is refused: on the simulator that
-    aligned every origin with no wrong transform (tools/eval_sim_merge.py).
+    aligned every origin with no wrong transform (tools/eval_sim_merge.py). See MAX_FALSE_ALARMS.
     """
     return MappingParams(
         model=Model.YAW4 if getattr(section, "model") == "4dof" else Model.RIGID6,
         mutual=False,
         max_yaw_sigma_deg=1.0,
+        max_false_alarms=MAX_FALSE_ALARMS,
         min_correlation=getattr(section, "match_threshold"),
         min_inliers=getattr(section, "min_inliers"),
         iterations=getattr(section, "ransac_iterations"),
