@@ -23,12 +23,14 @@ log = logging.getLogger(__name__)
 __all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint", "worth_publishing"]
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
-# The a-contrario bound per pair, Bonferroni-corrected for the 49 pairs a searcher of a 50-drone swarm
-# tests (1 / 49). At 1.0 one 50-drone run accepted a 7-inlier edge that chance explains 0.64 times and
-# put an origin 162 degrees off. Rebuilt offline from eight 50-drone runs' records
-# (tools/eval_run_merge.py): that origin is refused, 174 origins aligned in all against 180, frames off
-# by over 5 deg or 10 m 30 against 33; 10 and 25 drones unchanged (every origin aligned, same errors).
-MAX_FALSE_ALARMS = 0.02
+# The a-contrario bound per pair (expected chance fits as well supported), Bonferroni-corrected for
+# the ~10 pairs a searcher tests in a 10-drone swarm. At 1.0 one 50-drone run accepted a 7-inlier edge
+# that chance explains 0.64 times and put an origin 162 degrees off. Rebuilt offline from eight
+# 50-drone runs' records (tools/eval_run_merge.py), 0.1 refuses it: 174 origins aligned in all against
+# 180, 28 frames off by over 5 deg or 10 m against 33; 5-, 10- and 25-drone runs unchanged. 1/49 (a
+# 50-drone searcher's pairs) also dropped a good 5-drone edge (yaw error 0.86 -> 1.20 deg): a bound
+# that scales with the swarm is the next step.
+MAX_FALSE_ALARMS = 0.1
 
 
 def mapping_params(section: object) -> MappingParams:
