@@ -7,6 +7,7 @@ import socket
 import threading
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -109,6 +110,21 @@ def _collect(port: int, seconds: float) -> list[Any]:
         receiver.close()
 
 
+def _heard_while_streaming(autopilot: FakeAutopilot, listen: Callable[[], list[Any]]) -> list[Any]:
+    """Run `listen()` in a thread bound before the autopilot starts, stream until it returns, then stop."""
+    collector: dict[str, list[Any]] = {}
+    reader = threading.Thread(target=lambda: collector.setdefault("heard", listen()))
+    reader.start()
+    time.sleep(0.3)  # the receiver binds first; a UDP sender to a closed port just loses datagrams
+    autopilot.start()
+    try:
+        reader.join(15.0)
+    finally:
+        autopilot.stop.set()
+        autopilot.join(5.0)
+    return collector["heard"]
+
+
 def test_udp_stream_has_the_promised_messages_rates_and_frame() -> None:
     route = _route()
     start = StartFrame(350.0, 280.0, math.radians(-70.0))
@@ -123,24 +139,14 @@ def test_udp_stream_has_the_promised_messages_rates_and_frame() -> None:
     stop = threading.Event()
     autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=17, rates=rates,
                               clock=clock, boot_time=clock() - 30.0, seed=6)
-    window = 2.5
-    collector: dict[str, list[Any]] = {}
-    reader = threading.Thread(target=lambda: collector.setdefault("msgs", _collect(port, window)))
-    reader.start()
-    time.sleep(0.3)  # the receiver binds first; a UDP sender to a closed port just loses datagrams
-    autopilot.start()
-    try:
-        reader.join(window + 5.0)
-    finally:
-        stop.set()
-        autopilot.join(5.0)
+    heard = _heard_while_streaming(autopilot, lambda: _collect(port, 2.5))
     assert not autopilot.thread.is_alive()
     by_type: dict[str, list[Any]] = defaultdict(list)
-    for msg in collector["msgs"]:
+    for msg in heard:
         by_type[msg.get_type()].append(msg)
     assert set(rates.as_dict()) <= set(by_type)
-    assert all(msg.get_srcSystem() == 17 for msg in collector["msgs"])
-    assert all(msg.get_msgbuf()[0] == 0xFD for msg in collector["msgs"]), "expected MAVLink 2 frames"
+    assert all(msg.get_srcSystem() == 17 for msg in heard)
+    assert all(msg.get_msgbuf()[0] == 0xFD for msg in heard), "expected MAVLink 2 frames"
     for name, rate in rates.as_dict().items():
         if name == "HEARTBEAT":
             assert len(by_type[name]) >= 1
@@ -195,17 +201,8 @@ def test_a_landed_autopilot_streams_at_its_ground_rates() -> None:
     ground = StreamRates(heartbeat=1.0, attitude=2.0, highres_imu=2.0, local_position_ned=2.0)
     autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=5, boot_time=boot,
                               rates=StreamRates(attitude=20.0), landing=boot + 1.5, ground_rates=ground)
-    collector: dict[str, list[Any]] = {}
-    reader = threading.Thread(target=lambda: collector.setdefault("msgs", _collect(port, 5.0)))
-    reader.start()
-    time.sleep(0.3)
-    autopilot.start()
-    try:
-        reader.join(10.0)
-    finally:
-        stop.set()
-        autopilot.join(5.0)
-    stamps = np.array([m.time_boot_ms / 1000.0 for m in collector["msgs"] if m.get_type() == "ATTITUDE"])
+    heard = _heard_while_streaming(autopilot, lambda: _collect(port, 5.0))
+    stamps = np.array([m.time_boot_ms / 1000.0 for m in heard if m.get_type() == "ATTITUDE"])
     flying = stamps[stamps < 1.4]
     landed = stamps[stamps >= 2.6]  # the switch comes at the first batch of ticks after landing
     assert len(flying) >= 15 and np.all(np.diff(flying) < 0.1)
@@ -260,20 +257,11 @@ def test_each_tick_leaves_as_one_datagram_of_consecutive_packets_from_one_instan
     stop = threading.Event()
     autopilot = FakeAutopilot(model, f"udpout:127.0.0.1:{port}", stop, system_id=9,
                               rates=StreamRates(heartbeat=1.0, attitude=10.0, highres_imu=10.0, local_position_ned=10.0))
-    collector: dict[str, list[bytes]] = {}
-    reader = threading.Thread(target=lambda: collector.setdefault("datagrams", _datagrams(port, 2.5)))
-    reader.start()
-    time.sleep(0.3)
-    autopilot.start()
-    try:
-        reader.join(10.0)
-    finally:
-        stop.set()
-        autopilot.join(5.0)
+    datagrams = _heard_while_streaming(autopilot, lambda: _datagrams(port, 2.5))
     parser = mavutil.mavlink.MAVLink(None)
     seqs = []
-    assert len(collector["datagrams"]) >= 15
-    for datagram in collector["datagrams"]:
+    assert len(datagrams) >= 15
+    for datagram in datagrams:
         messages = parser.parse_buffer(datagram) or []
         assert parser.total_receive_errors == 0 and parser.buf_len() == 0, "whole packets, good CRCs"
         kinds = [m.get_type() for m in messages]
