@@ -29,8 +29,8 @@ def sign(key: bytes, data: bytes) -> bytes:
     """The 32-byte HMAC-SHA256 of `data` under `key`.
 
     Not `hmac.digest`: that one-shot C path releases the GIL on every call, so while any other thread
-    of the process computes (a map rebuild), each message waited a whole switch interval (5 ms) to get
-    the GIL back. An HMAC object keeps it for messages this small, at the same ~4 us.
+    of the process computes (the perception thread's RDE), each message waits a whole switch interval
+    (5 ms) to get the GIL back. An HMAC object keeps it for messages this small, at the same ~4 us.
     """
     return hmac.new(key, data, hashlib.sha256).digest()
 

@@ -2,7 +2,7 @@
 
 Both sides sign with the same HMAC-SHA256 and validate into the same frozen model, in the same run;
 prints messages per second, bytes per message and the ratio. Then the wall time of one MAC while
-another thread of the process computes (an agent's map rebuild): ours against `hmac.digest`, whose
+another thread of the process computes (an agent's perception thread): ours against `hmac.digest`, whose
 one-shot C path gives the GIL away on every call. Run: .venv/bin/python tools/bench_protocol.py
 """
 from __future__ import annotations
