@@ -19,6 +19,7 @@ def test_bench_prints_the_pairwise_swarm_matching_rebuild_and_incremental_rows()
                                                    "incremental"]
     agreed = re.search(r"same decisions in (\d+) of (\d+)", lines[0])
     assert agreed is not None and agreed.group(1) == agreed.group(2) == "15", lines[0]
-    same_maps = re.search(r"6 origins .*\(15 pairs re-matched.*same map in (\d+) of (\d+) builds", lines[1])
+    # hint mode without hints: only the searcher's 5 pairs are examined, not all 15
+    same_maps = re.search(r"6 origins .*\(5 pairs re-matched.*same map in (\d+) of (\d+) builds", lines[1])
     assert same_maps is not None and same_maps.group(1) == same_maps.group(2) == "1", lines[1]
     assert "6 origins x 20 descriptors" in lines[2] and "re-RANSAC'd" in lines[3]

@@ -32,12 +32,13 @@ def held_sets(landmarks: list[MapLandmark], limit: int | None = None) -> dict[st
     return {name: OriginSet.of(name, [lm for lm in landmarks if lm.origin == name], limit) for name in names}
 
 
-def assert_exact(cache: CandidateCache, sets: dict[str, OriginSet]) -> None:
-    """Every pair, asked from either side, equals candidates_from_scores on its whole block (index order too)."""
+def assert_exact(cache: CandidateCache, sets: dict[str, OriginSet], askers: list[str] | None = None) -> None:
+    """Every pair, asked from either side (or from `askers`' sides), equals candidates_from_scores on its
+    whole block (index order too)."""
     names = sorted(sets)
     for mutual in (False, True):
         for threshold in THRESHOLDS:
-            for origin in names:
+            for origin in askers or names:
                 others = [name for name in names if name != origin]
                 for first, second, found, _ in cache.pairs_of(origin, others, threshold, mutual):
                     block = correlations(sets[first].rows, sets[second].rows)
@@ -59,6 +60,34 @@ def test_batches_in_any_order_with_ties_and_seqs_in_the_middle_match_the_whole_b
         sets = held_sets(held)
         cache.refresh(sets)
         assert_exact(cache, sets)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_focused_cache_keeps_its_origins_pairs_exact_in_any_order(seed: int) -> None:
+    """The focus's own rows arrive late, early or between the others'; an origin relearnt over the cap too."""
+    landmarks = tied_landmarks(20 + seed)
+    rng = np.random.default_rng(200 + seed)
+    order = rng.permutation(len(landmarks))
+    cache, held = CandidateCache(block_entries=150 if seed % 2 else 1 << 21, focus="o1"), []
+    for chunk in np.array_split(order, 6):
+        held += [landmarks[i] for i in chunk]
+        sets = held_sets(held, limit=12 if seed == 3 else None)
+        cache.refresh(sets)
+        if "o1" in sets:
+            assert_exact(cache, sets, askers=["o1"])
+    with pytest.raises(ValueError, match="o1"):
+        next(cache.pairs_of("o0", ["o1"], 0.0, False))
+
+
+def test_a_focused_cache_correlates_only_its_origins_pairs() -> None:
+    landmarks = tied_landmarks(30, origins=6, per_origin=20)
+    sets = held_sets(landmarks)
+    focused = CandidateCache(focus="o2")
+    focused.refresh(sets)
+    scored = np.isfinite(focused._scores)
+    mine = focused._owner == focused._column["o2"]
+    assert scored[mine].sum(axis=0).tolist() == [20, 20, 0, 20, 20, 20]  # its rows: a best in every other origin
+    assert not scored[~mine][:, np.arange(6) != 2].any()  # the others' rows: a best only in o2
 
 
 def test_both_sides_of_a_pair_gaining_rows_in_one_refresh_counts_each_entry_right() -> None:

@@ -77,12 +77,14 @@ def test_an_observer_that_searches_nothing_rebuilds_the_same_map_from_the_hints(
     assert observer.build().digest == builders["o0"].build().digest
 
 
-def test_without_hints_nothing_is_aligned_and_the_reason_says_so() -> None:
+def test_without_hints_nothing_is_aligned_the_reason_says_so_and_other_pairs_are_not_examined() -> None:
     built = GlobalMapBuilder(searcher="o0")
     built.add(strip_landmarks())
     result = built.build()
     assert not any(stats.accepted for stats in result.pairs.values())
-    assert {stats.reason for pair, stats in result.pairs.items() if "o0" not in pair} == {NO_HINT}
+    assert sorted(result.pairs) == [("o0", "o1"), ("o0", "o2"), ("o0", "o3")]  # its own: searched
+    assert {stats.reason for stats in result.pairs.values()} == {NO_HINT}
+    assert len(result.landmarks) == len(strip_landmarks())  # nothing fuses across unhinted pairs
 
 
 def test_a_hint_naming_landmarks_not_held_yet_waits_then_counts() -> None:

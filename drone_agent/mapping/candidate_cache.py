@@ -7,6 +7,10 @@ sits, and `refresh` correlates only new rows: every new entry of every block at 
 (correlations() gives the same bits however rows are batched), merged by that first-maximum rule, which
 does not care how often an entry is seen. Candidates come out as `candidates_from_scores` finds them
 on the whole block, for the cost of what is new.
+
+A cache with a `focus` origin (an agent's own, which searches only its own pairs) keeps just the focus's
+pairs: the focus's rows against every other origin and every other row against the focus. The rest of
+the table is never correlated, so a swarm of N costs each agent 1/N of the all-pairs products.
 """
 from __future__ import annotations
 
@@ -38,10 +42,11 @@ class HeldOrigin(Protocol):
 class CandidateCache:
     """For every landmark (a row: origins by name, then seqs) and every origin, the best correlation
     there and the row it sits at. One float64 and one int64 per landmark and origin, never a whole block;
-    an origin's own column is scratch, never read."""
+    an origin's own column is scratch, never read. With `focus`, only the focus's pairs are kept."""
 
-    def __init__(self, block_entries: int = BLOCK_ENTRIES) -> None:
+    def __init__(self, block_entries: int = BLOCK_ENTRIES, focus: str | None = None) -> None:
         self.block_entries = block_entries
+        self.focus = focus
         self._held: dict[str, HeldOrigin] = {}
         self._column: dict[str, int] = {}
         self._start: dict[str, int] = {}
@@ -71,6 +76,8 @@ class CandidateCache:
         """(first, second, candidates, version) of `origin` with each of `others`: the candidates as
         candidates_from_scores(first x second block, min_correlation, 1, mutual) finds them, and a version
         that stays while they are the same landmarks (and neither origin was relearnt), new otherwise."""
+        if self.focus is not None and origin != self.focus:
+            raise ValueError(f"this cache keeps only {self.focus}'s pairs, not {origin}'s")
         if not others:
             return
         start, size, column = self._start[origin], len(self._held[origin].seqs), self._column[origin]
@@ -151,6 +158,9 @@ class CandidateCache:
         """Correlate the new rows, a chunk at a time, with every row from the chunk's first on and every old
         row before it: each new entry of every pair's block is then seen (new against new at most twice)."""
         every = self._held[names[0]].rows.stacked_after([self._held[n].rows for n in names[1:]])
+        if self.focus is not None:
+            self._learn_focus(every, is_new)
+            return
         owner = self._owner
         old_rows = np.flatnonzero(~is_new)
         for chunk in _chunks(np.flatnonzero(is_new), max(1, self.block_entries // len(owner))):
@@ -159,6 +169,21 @@ class CandidateCache:
             block = correlations(every.take(chunk), every.take(others))
             self._fold(chunk, owner[others], block, others)
             self._fold(others, owner[chunk], block.T, chunk)
+
+    def _learn_focus(self, every: HistogramRows, is_new: np.ndarray) -> None:
+        """Correlate only the focus's new entries: its new rows against every other row, and the others'
+        new rows against its old ones. Each entry of each focus pair is seen exactly once."""
+        if self.focus not in self._column:
+            return
+        mine = self._owner == self._column[self.focus]
+        for rows, columns in ((np.flatnonzero(mine & is_new), np.flatnonzero(~mine)),
+                              (np.flatnonzero(~mine & is_new), np.flatnonzero(mine & ~is_new))):
+            if columns.size == 0:
+                continue
+            for chunk in _chunks(rows, max(1, self.block_entries // columns.size)):
+                block = correlations(every.take(chunk), every.take(columns))
+                self._fold(chunk, self._owner[columns], block, columns)
+                self._fold(columns, self._owner[chunk], block.T, chunk)
 
     def _fold(self, rows: np.ndarray, owners: np.ndarray, block: np.ndarray, columns: np.ndarray) -> None:
         """Fold a block (global `rows` x `columns`, the columns' origins `owners`, contiguous per origin) into

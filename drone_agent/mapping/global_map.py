@@ -10,7 +10,9 @@ Two ways to find a pair's alignment. With no `searcher`, the builder searches ev
 `searcher` set (an agent's own id), it searches only the pairs its own origin is in and reports what
 it found (`findings(limit)`, to publish as hints); every edge of the map, its own included, then comes
 from verified hints (`add_hints()`), so every agent holding the same landmarks and hints builds the
-same map while each searches N - 1 pairs instead of N(N - 1)/2.
+same map while each searches N - 1 pairs instead of N(N - 1)/2. It then also correlates only what it
+needs: its own pairs (a CandidateCache focused on it) and the pairs that have hints (whole blocks);
+landmarks fuse across hinted pairs only, the pairs every agent holding the hints examines alike.
 """
 from __future__ import annotations
 
@@ -222,7 +224,7 @@ class GlobalMapBuilder:
         """`whole_blocks` correlates every changed pair's whole block even when top_k=1 (the bench's baseline)."""
         self.params = params or MappingParams()
         self.searcher = searcher
-        self._cache = None if whole_blocks or self.params.top_k != 1 else CandidateCache()
+        self._cache = None if whole_blocks or self.params.top_k != 1 else CandidateCache(focus=searcher)
         self._landmarks: dict[str, dict[int, MapLandmark]] = {}
         self._hints: dict[tuple[str, str], dict[str, PairHint]] = {}  # pair -> publisher -> latest hint
         self._hinted: set[tuple[str, str]] = set()  # pairs whose hints changed since the last build
@@ -303,16 +305,37 @@ class GlobalMapBuilder:
         names = sorted(self._origin_sets)
         if self._cache is not None:
             self._cache.refresh(self._origin_sets)
-        for origin in sorted(dirty):
-            stale = [other for other in names if other != origin and self._is_stale(origin, other)]
-            for first, second, candidates, key in self._candidates(origin, stale):
-                self._realign(first, second, candidates, key)
-                hinted.discard((first, second))
+        if self.searcher is None:
+            for origin in sorted(dirty):
+                stale = [other for other in names if other != origin and self._is_stale(origin, other)]
+                for first, second, candidates, key in self._candidates(origin, stale):
+                    self._realign(first, second, candidates, key)
+        else:
+            hinted -= self._examine(names, dirty | {origin for pair in hinted for origin in pair})
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
                 self._pairs[pair] = self._from_hints(*pair, self._pairs[pair].match, self._pairs[pair].candidate_key)
         self._built = self._assemble(names)
         return self._built
+
+    def _examine(self, names: list[str], touched: set[str]) -> set[tuple[str, str]]:
+        """Hint mode: realign the stale pairs among those examined (the searcher's own, and the hinted)
+        that have a `touched` origin; the searcher's from its focused cache, the others as whole blocks.
+        Returns the pairs realigned."""
+        held = set(names)
+        stale = sorted({(min(a, b), max(a, b)) for a in touched & held for b in names
+                        if a != b and self._examined(a, b) and self._is_stale(a, b)})
+        mine = [b if a == self.searcher else a for a, b in stale if self.searcher in (a, b)]
+        for first, second, candidates, key in self._candidates(self.searcher, mine):
+            self._realign(first, second, candidates, key)
+        for a, b in stale:
+            if self.searcher not in (a, b):
+                self._realign(a, b, *self._block_candidates(a, b))
+        return set(stale)
+
+    def _examined(self, a: str, b: str) -> bool:
+        """Hint mode: whether the pair's candidates are computed (every agent with the hints does alike)."""
+        return self.searcher in (a, b) or (min(a, b), max(a, b)) in self._hints
 
     def _is_stale(self, a: str, b: str) -> bool:
         """True when the pair's cached outcome was computed from other contents of either side."""
@@ -325,10 +348,10 @@ class GlobalMapBuilder:
         """Each (first, second, candidates, key) of `origin` with each of `others`; equal keys of a pair mean
         RANSAC would see the same (the cache's versions, or a hash of the matched positions)."""
         params = self.params
+        if not others or origin not in self._origin_sets:
+            return
         if self._cache is not None:
             yield from self._cache.pairs_of(origin, others, params.min_correlation, params.mutual)
-            return
-        if not others:
             return
         block = correlations(self._origin_sets[origin].rows, _stack([self._origin_sets[o].rows for o in others]))
         ends = np.cumsum([len(self._origin_sets[o].rows) for o in others]).tolist()
@@ -337,6 +360,11 @@ class GlobalMapBuilder:
             first, second = (origin, other) if origin < other else (other, origin)
             yield first, second, *scored_candidates(self._origin_sets[first], self._origin_sets[second],
                                                     scores, params)
+
+    def _block_candidates(self, a: str, b: str) -> tuple[Candidates, bytes]:
+        """The pair's candidates (and their fingerprint) from its whole correlation block."""
+        first, second = self._origin_sets[a], self._origin_sets[b]
+        return scored_candidates(first, second, correlations(first.rows, second.rows), self.params)
 
     def _realign(self, a: str, b: str, candidates: Candidates, key: bytes) -> None:
         """The pair's outcome from its candidates; RANSAC reruns only if `key` differs from the cached one."""
@@ -371,7 +399,8 @@ class GlobalMapBuilder:
         placed = {name: PlacedOrigin(frames[name].root, self._origin_sets[name].seqs,
                                      frames[name].root_from_origin.apply(self._origin_sets[name].positions))
                   for name in names}
-        fused = fuse_landmarks(placed, (self._pairs[key].match for key in pairs),
+        fused = fuse_landmarks(placed, (self._pairs[key].match for key in pairs
+                                        if self.searcher is None or key in self._hints),
                                self.params.fusion_radius_m)
         canonical = canonical_encoding(frames, fused, pairs, self.params)
         digest = hashlib.blake2b(canonical, digest_size=8).hexdigest()
