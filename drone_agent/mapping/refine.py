@@ -4,6 +4,12 @@ The spanning tree places each origin through one chain, so chain errors add up; 
 close loops, a least-squares fit of all frames to all inlier matches at once spreads them out. A pair
 that the joint fit cannot reconcile with the others (a wrong transform that passed its own test) is
 dropped, worst first, and the fit is redone without it. Pure and deterministic: sorted inputs only.
+
+Which pairs to drop is decided by plain least squares, which spreads a wrong pair's pull over the
+others so that the wrong one stands out. The frames returned are then refitted robustly (iteratively
+reweighted, Cauchy weights of scale ROBUST_SCALE_M): two drones' landmarks of one place sit a few
+metres apart, and a fifth of the inliers an 8 m threshold admits are not the same place at all;
+plain least squares let those pull the frames' yaw.
 """
 from __future__ import annotations
 
@@ -16,7 +22,13 @@ import numpy as np
 from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
 from drone_agent.mapping.transform import RigidTransform, yaw_rotation
 
-GAUSS_NEWTON_ROUNDS = 5
+GAUSS_NEWTON_ROUNDS = 20
+# Cauchy scale of the joint fit, metres. Rebuilt offline (tools/eval_run_merge.py) from the records of
+# runs of 5, 5, 10 and 25 drones, the worst frame's yaw error against plain least squares: 1.07/1.05/
+# 1.02/1.01 -> 0.74/0.75/0.90/0.92 deg; over seven 50-drone runs, frames off by over 5 deg or 10 m
+# 31 -> 27 and the median yaw error lower in six (the worst frame's moved either way). 4 m and 2 m
+# did about as well; 3 m is the middle.
+ROBUST_SCALE_M = 3.0
 
 
 @dataclass(frozen=True)
@@ -39,8 +51,10 @@ def _world(state: np.ndarray, index: int, points: np.ndarray) -> np.ndarray:
     return np.column_stack([c * points[:, 0] - s * points[:, 1] + x, s * points[:, 0] + c * points[:, 1] + y])
 
 
-def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches]) -> np.ndarray:
-    """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put)."""
+def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches],
+           scale_m: float | None = None) -> np.ndarray:
+    """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put). With `scale_m`,
+    each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r."""
     unknowns = 3 * (state.shape[0] - 1)
     for _ in range(GAUSS_NEWTON_ROUNDS):
         normal = np.zeros((unknowns, unknowns))
@@ -48,6 +62,8 @@ def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatch
         for edge in edges:
             rows = []
             residual = _world(state, slot[edge.a], edge.points_a) - _world(state, slot[edge.b], edge.points_b)
+            root_weight = (np.ones(residual.shape[0]) if scale_m is None
+                           else 1.0 / np.sqrt(1.0 + np.sum(residual ** 2, axis=1) / scale_m ** 2))
             for name, points, sign in ((edge.a, edge.points_a, 1.0), (edge.b, edge.points_b, -1.0)):
                 k = slot[name]
                 if k == 0:
@@ -63,9 +79,9 @@ def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatch
                 rows.append(jacobian)
             if not rows:
                 continue
-            stacked = np.sum(rows, axis=0).reshape(-1, unknowns)
+            stacked = (np.sum(rows, axis=0) * root_weight[:, None, None]).reshape(-1, unknowns)
             normal += stacked.T @ stacked
-            gradient += stacked.T @ residual.reshape(-1)
+            gradient += stacked.T @ (residual * root_weight[:, None]).reshape(-1)
         step = np.linalg.lstsq(normal, -gradient, rcond=None)[0]
         state = state.copy()
         state[1:] += step.reshape(-1, 3)
@@ -80,13 +96,14 @@ def edge_rms(state: np.ndarray, slot: Mapping[str, int], edge: EdgeMatches) -> f
     return float(np.sqrt(np.mean(np.sum(gap ** 2, axis=1))))
 
 
-def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: Sequence[EdgeMatches]
-             ) -> tuple[dict[str, OriginFrame], list[float]]:
-    """One component's frames fitted to all its edges at once, and each edge's RMS under that fit."""
+def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: Sequence[EdgeMatches],
+             scale_m: float | None = None) -> tuple[dict[str, OriginFrame], list[float]]:
+    """One component's frames fitted to all its edges at once (robustly with `scale_m`), and each edge's
+    RMS under that fit."""
     names = sorted(members)
     slot = {name: i for i, name in enumerate(names)}
     initial = np.array([_yaw_and_xy(frames[name].root_from_origin) for name in names])
-    state = _solve(initial, slot, edges)
+    state = _solve(initial, slot, edges, scale_m)
     refined = {}
     for name in names:
         yaw, x, y = state[slot[name]]
@@ -101,8 +118,9 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
     """Frames along the strongest chains, refined jointly where accepted pairs close loops.
 
     A pair whose RMS under the joint fit exceeds `tolerance_m` cannot be reconciled with the others:
-    the worst such pair is dropped, the origins are placed again without it, and so on. Components
-    whose edges form a tree keep the tree's frames. Returns the frames and the dropped pairs, in order.
+    the worst such pair is dropped, the origins are placed again without it, and so on. Once every pair
+    is reconciled, the frames are refitted robustly. Components whose edges form a tree keep the
+    tree's frames. Returns the frames and the dropped pairs, in order.
     """
     kept = sorted(edges, key=lambda e: (e.a, e.b))
     dropped: list[tuple[str, str]] = []
@@ -111,6 +129,7 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
         members: dict[str, list[str]] = {}
         for name in sorted(frames):
             members.setdefault(frames[name].root, []).append(name)
+        loops = []
         worst: tuple[float, str, str] | None = None
         for root, group in sorted(members.items()):
             inside = [matches[(e.a, e.b)] for e in kept if frames[e.a].root == root]
@@ -118,10 +137,13 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
                 continue
             refined, errors = _refined(frames, group, inside)
             frames.update(refined)
+            loops.append((group, inside))
             for edge, error in zip(inside, errors):
                 if error > tolerance_m and (worst is None or error > worst[0]):
                     worst = (error, edge.a, edge.b)
         if worst is None:
+            for group, inside in loops:
+                frames.update(_refined(frames, group, inside, ROBUST_SCALE_M)[0])
             return frames, dropped
         dropped.append((worst[1], worst[2]))
         kept = [e for e in kept if (e.a, e.b) != (worst[1], worst[2])]
