@@ -13,7 +13,6 @@ plain least squares let those pull the frames' yaw.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -45,44 +44,71 @@ def _yaw_and_xy(transform: RigidTransform) -> np.ndarray:
     return np.array([transform.yaw, float(transform.translation[0]), float(transform.translation[1])])
 
 
-def _world(state: np.ndarray, index: int, points: np.ndarray) -> np.ndarray:
-    yaw, x, y = state[index]
-    c, s = math.cos(yaw), math.sin(yaw)
+def _world(state: np.ndarray, index: int | np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (n, >= 2) from origin `index`'s frame (one, or one per point) into the root's, (n, 2)."""
+    yaw, x, y = state[index].T
+    c, s = np.cos(yaw), np.sin(yaw)
     return np.column_stack([c * points[:, 0] - s * points[:, 1] + x, s * points[:, 0] + c * points[:, 1] + y])
+
+
+@dataclass(frozen=True)
+class _Matches:
+    """Every edge's matches in one stack: the slots of both origins of each match, and its points."""
+
+    slot_a: np.ndarray
+    slot_b: np.ndarray
+    points_a: np.ndarray
+    points_b: np.ndarray
+
+    @classmethod
+    def of(cls, slot: Mapping[str, int], edges: Sequence[EdgeMatches]) -> _Matches:
+        def slots(name: str, points: np.ndarray) -> np.ndarray:
+            return np.full(points.shape[0], slot[name], dtype=np.int64)
+        return cls(np.concatenate([slots(e.a, e.points_a) for e in edges]),
+                   np.concatenate([slots(e.b, e.points_b) for e in edges]),
+                   np.concatenate([e.points_a[:, :2] for e in edges]),
+                   np.concatenate([e.points_b[:, :2] for e in edges]))
+
+
+def _yaw_derivative(state: np.ndarray, slots: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d(world x, world y) / d(yaw) of each point under its origin's yaw (d/dx and d/dy are 1 and 0)."""
+    c, s = np.cos(state[slots, 0]), np.sin(state[slots, 0])
+    return -s * points[:, 0] - c * points[:, 1], c * points[:, 0] - s * points[:, 1]
 
 
 def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches],
            scale_m: float | None = None) -> np.ndarray:
     """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put). With `scale_m`,
-    each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r."""
-    unknowns = 3 * (state.shape[0] - 1)
+    each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r.
+
+    A match's Jacobian is [[u, 1, 0], [v, 0, 1]] for its first origin (u, v the yaw derivative) and
+    minus that for its second, so its 3x3 blocks of the normal equations are written out and summed
+    per pair of origins with bincount, all matches at once (an edge at a time over a dense Jacobian
+    cost 50 ms a build at 50 origins)."""
+    stack = _Matches.of(slot, edges)
+    origins = state.shape[0]
+    unknowns = 3 * (origins - 1)
     for _ in range(GAUSS_NEWTON_ROUNDS):
-        normal = np.zeros((unknowns, unknowns))
-        gradient = np.zeros(unknowns)
-        for edge in edges:
-            rows = []
-            residual = _world(state, slot[edge.a], edge.points_a) - _world(state, slot[edge.b], edge.points_b)
-            root_weight = (np.ones(residual.shape[0]) if scale_m is None
-                           else 1.0 / np.sqrt(1.0 + np.sum(residual ** 2, axis=1) / scale_m ** 2))
-            for name, points, sign in ((edge.a, edge.points_a, 1.0), (edge.b, edge.points_b, -1.0)):
-                k = slot[name]
-                if k == 0:
-                    continue
-                yaw = state[k, 0]
-                c, s = math.cos(yaw), math.sin(yaw)
-                jacobian = np.zeros((points.shape[0], 2, unknowns))
-                column = 3 * (k - 1)
-                jacobian[:, 0, column] = sign * (-s * points[:, 0] - c * points[:, 1])
-                jacobian[:, 1, column] = sign * (c * points[:, 0] - s * points[:, 1])
-                jacobian[:, 0, column + 1] = sign
-                jacobian[:, 1, column + 2] = sign
-                rows.append(jacobian)
-            if not rows:
-                continue
-            stacked = (np.sum(rows, axis=0) * root_weight[:, None, None]).reshape(-1, unknowns)
-            normal += stacked.T @ stacked
-            gradient += stacked.T @ (residual * root_weight[:, None]).reshape(-1)
-        step = np.linalg.lstsq(normal, -gradient, rcond=None)[0]
+        residual = _world(state, stack.slot_a, stack.points_a) - _world(state, stack.slot_b, stack.points_b)
+        weight = (np.ones(residual.shape[0]) if scale_m is None
+                  else 1.0 / (1.0 + np.sum(residual ** 2, axis=1) / scale_m ** 2))
+        sides = ((stack.slot_a, 1.0, *_yaw_derivative(state, stack.slot_a, stack.points_a)),
+                 (stack.slot_b, -1.0, *_yaw_derivative(state, stack.slot_b, stack.points_b)))
+        normal = np.zeros((origins, origins, 3, 3))
+        gradient = np.zeros((origins, 3))
+        for rows, sign, u, v in sides:
+            w = sign * weight
+            for k, entry in enumerate((w * (u * residual[:, 0] + v * residual[:, 1]),
+                                       w * residual[:, 0], w * residual[:, 1])):
+                gradient[:, k] += np.bincount(rows, entry, origins)
+            for columns, other_sign, p, q in sides:
+                ww = w * other_sign
+                cell = rows * origins + columns
+                for (i, j), entry in (((0, 0), ww * (u * p + v * q)), ((0, 1), ww * u), ((0, 2), ww * v),
+                                      ((1, 0), ww * p), ((2, 0), ww * q), ((1, 1), ww), ((2, 2), ww)):
+                    normal[:, :, i, j] += np.bincount(cell, entry, origins * origins).reshape(origins, origins)
+        step = np.linalg.lstsq(normal[1:, 1:].transpose(0, 2, 1, 3).reshape(unknowns, unknowns),
+                               -gradient[1:].reshape(-1), rcond=None)[0]
         state = state.copy()
         state[1:] += step.reshape(-1, 3)
         if float(np.max(np.abs(step))) < 1e-9:
