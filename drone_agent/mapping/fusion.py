@@ -69,8 +69,12 @@ def fuse_landmarks(placed: Mapping[str, PlacedOrigin], matches: Iterable[Matched
     sums = np.stack([np.bincount(labels, weights=positions[:, axis], minlength=len(keys)) for axis in range(3)],
                     axis=1)
     means = sums / np.maximum(counts, 1)[:, None]
-    members_of: dict[int, list[int]] = {}
-    for row, label in enumerate(labels.tolist()):
-        members_of.setdefault(label, []).append(row)
-    return [FusedLandmark(frames[label], means[label], tuple(keys[row] for row in rows))
-            for label, rows in members_of.items()]
+    order = np.argsort(labels, kind="stable")  # rows by set (a set's label is its smallest row), ascending
+    starts = np.flatnonzero(np.r_[True, labels[order][1:] != labels[order][:-1]])
+    heads, rows = labels[order[starts]], order.tolist()
+    fused = []
+    for head, start, end, position in zip(heads.tolist(), starts.tolist(), [*starts[1:].tolist(), len(rows)],
+                                          means[heads]):
+        sources = (keys[head],) if end - start == 1 else tuple(keys[row] for row in rows[start:end])
+        fused.append(FusedLandmark(frames[head], position, sources))
+    return fused
