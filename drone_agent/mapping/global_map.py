@@ -41,7 +41,7 @@ from drone_agent.mapping.ransac import AlignmentResult, robust_align
 from drone_agent.mapping.refine import EdgeMatches, place_and_refine
 from drone_agent.mapping.transform import RigidTransform
 
-ENCODING_VERSION = 1
+ENCODING_VERSION = 2  # 2: landmarks as int64 columns after the JSON header
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 MM = 1000.0
 MICRO = 1_000_000.0
@@ -193,27 +193,33 @@ def _rounded(values: np.ndarray, scale: float) -> list[int]:
     return [int(v) for v in np.rint(np.asarray(values, dtype=np.float64).reshape(-1) * scale)]
 
 
-def _rounded_rows(landmarks: list[FusedLandmark]) -> list[list[int]]:
-    """All fused positions rounded to millimetres in one vectorised step."""
-    if not landmarks:
-        return []
-    stacked = np.array([lm.position for lm in landmarks], dtype=np.float64)
-    return np.rint(stacked * MM).astype(np.int64).tolist()  # type: ignore[no-any-return]
-
-
 def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLandmark],
                        pairs: dict[tuple[str, str], PairStats], params: MappingParams) -> bytes:
-    """Sorted, rounded (mm, 1e-6) JSON of the result, so float noise cannot split the hash."""
-    document = {
+    """The result rounded (mm, 1e-6) so float noise cannot split the hash, in one fixed layout.
+
+    A sorted JSON header (parameters, frames, accepted edges), then the fused landmarks in fusion's
+    order (by smallest source, itself a function of the set) as little-endian int64 columns: each
+    one's frame, its number of sources, every source (origin, seq), every position in mm. Origins are
+    numbered by name. JSON for 8000 landmarks cost 23 ms of each rebuild; this costs a few.
+    """
+    number = {name: k for k, name in enumerate(sorted(frames))}
+    header = {
         "v": ENCODING_VERSION,
         "params": [[f.name, str(getattr(params, f.name))] for f in fields(params)],
         "frames": [[o, f.root, f.parent, _rounded(f.root_from_origin.rotation, MICRO),
                     _rounded(f.root_from_origin.translation, MM)] for o, f in sorted(frames.items())],
         "edges": [[a, b, s.inliers] for (a, b), s in sorted(pairs.items()) if s.accepted],
-        "landmarks": sorted([lm.frame, [list(src) for src in lm.sources], position]
-                            for lm, position in zip(landmarks, _rounded_rows(landmarks))),
     }
-    return json.dumps(document, separators=(",", ":"), sort_keys=True).encode()
+    positions = (np.array([lm.position for lm in landmarks], dtype=np.float64).reshape(-1, 3) if landmarks
+                 else np.zeros((0, 3)))
+    columns = [
+        [number[lm.frame] for lm in landmarks],
+        [len(lm.sources) for lm in landmarks],
+        [value for lm in landmarks for origin, seq in lm.sources for value in (number[origin], seq)],
+    ]
+    body = b"".join(np.array(column, dtype="<i8").tobytes() for column in columns)
+    rounded = np.rint(positions * MM).astype("<i8").tobytes()
+    return json.dumps(header, separators=(",", ":"), sort_keys=True).encode() + b"\n" + body + rounded
 
 
 class GlobalMapBuilder:
