@@ -82,6 +82,7 @@ class MapService:
         self.build_share = build_share
         self.latest: MapResult | None = None
         self.builds = 0
+        self.build_cpu_s = 0.0  # the worker's CPU over every build
         self.worker: MapWorker | None = None
         self._pending: list[LandmarkRow] = []
         self._pending_hints: list[PairHint] = []
@@ -132,12 +133,14 @@ class MapService:
                     self._running = False
                 self.latest = result
                 self.builds += 1
+                self.build_cpu_s += result.build_cpu_s
                 self._on_result(result)
                 self._publish_findings(result.findings)
                 idle = result.build_cpu_s * (1.0 / self.build_share - 1.0)
                 await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
             await self.worker.close()
+            log.info("map: %d builds, %.1f CPU-s in the worker", self.builds, self.build_cpu_s)
 
     def _publish_findings(self, findings: dict[Pair, Matches]) -> None:
         for pair, found in findings.items():
