@@ -188,6 +188,9 @@ class Agent:
                 if isinstance(result, Exception):
                     log.error("task %s failed: %r", task.get_name(), result)
             log.info("agent stopped id=%s own=%d peers=%d", self.id, self.own_landmarks, self.peer_landmarks)
+            if self._driver is not None:
+                log.info("gossip counters: %s", " ".join(f"{name}={value}" for name, value
+                                                         in sorted(self._driver.core.counters.items())))
 
     def _gossip_config(self) -> GossipConfig:
         section = self.config.gossip
