@@ -57,3 +57,24 @@ def test_a_tree_keeps_its_frames_and_an_irreconcilable_pair_is_dropped() -> None
     frames, dropped = place_and_refine("abc", chain + [wrong], found, tolerance_m=8.0)
     assert dropped == [("a", "c")]
     assert errors(frames, "c")[1] < 1.0
+
+
+def test_other_places_among_a_pairs_inliers_do_not_pull_the_frames() -> None:
+    """A fifth of each pair's inliers are another place 5-7 m away, all on one side (within the 8 m
+    threshold, as on repeated ground): the robust refit keeps the frames within 0.2 deg and 1 m."""
+    rng = np.random.default_rng(3)
+    edges = [Edge("a", "b", 40, b_from_a("a", "b", 1.0)), Edge("b", "c", 40, b_from_a("b", "c", -1.0)),
+             Edge("a", "c", 40, b_from_a("a", "c", 0.5))]
+    found = {}
+    for edge in edges:
+        clean = matches(rng, edge.a, edge.b, 0.5)
+        points_b = clean.points_b.copy()
+        far = rng.choice(40, size=8, replace=False)
+        away = rng.uniform(5.0, 7.0, size=(8, 1)) * np.array([[0.6, 0.8, 0.0]])
+        points_b[far] += away @ TRUTH[edge.b].rotation.T  # the same way off in the world
+        found[(edge.a, edge.b)] = EdgeMatches(edge.a, edge.b, clean.points_a, points_b)
+    refined, dropped = place_and_refine("abc", edges, found, tolerance_m=8.0)
+    assert dropped == []
+    for name in "bc":
+        yaw_error, shift_error = errors(refined, name)
+        assert yaw_error < 0.2 and shift_error < 1.0, (name, yaw_error, shift_error)
