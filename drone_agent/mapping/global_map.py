@@ -200,7 +200,7 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
     A sorted JSON header (parameters, frames, accepted edges), then the fused landmarks in fusion's
     order (by smallest source, itself a function of the set) as little-endian int64 columns: each
     one's frame, its number of sources, every source (origin, seq), every position in mm. Origins are
-    numbered by name. JSON for 8000 landmarks cost 23 ms of each rebuild; this costs a few.
+    numbered by name. JSON for 8000 landmarks cost 23 ms of each rebuild; this costs 11.
     """
     number = {name: k for k, name in enumerate(sorted(frames))}
     header = {

@@ -83,8 +83,8 @@ def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatch
 
     A match's Jacobian is [[u, 1, 0], [v, 0, 1]] for its first origin (u, v the yaw derivative) and
     minus that for its second, so its 3x3 blocks of the normal equations are written out and summed
-    per pair of origins with bincount, all matches at once (an edge at a time over a dense Jacobian
-    cost 50 ms a build at 50 origins)."""
+    per pair of origins with bincount, all matches at once (an edge at a time over a dense Jacobian,
+    a placement at 50 origins cost 164 ms; now 34)."""
     stack = _Matches.of(slot, edges)
     origins = state.shape[0]
     unknowns = 3 * (origins - 1)
