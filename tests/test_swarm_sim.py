@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from drone_agent.runtime.map_service import MAX_FALSE_ALARMS
-from tools import eval_run_merge
+from tools import bench_map_rebuilds, eval_run_merge
 from tools.swarm_sim.cli import plan_run
 from tools.swarm_sim.runfile import RunFile
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
@@ -154,6 +154,11 @@ def test_five_agents_converge_on_an_accurate_map(tmp_path: Path, capsys: pytest.
     eval_run_merge.main([str(tmp_path / "run"), "--max-false-alarms", str(MAX_FALSE_ALARMS)])
     rebuilt = capsys.readouterr().out  # offline, from d000's records, at the agents' own setting
     assert f"aligned {report['accuracy']['aligned_origins']}/5" in rebuilt and "wrong frames 0" in rebuilt, rebuilt
+    bench_map_rebuilds.main([str(tmp_path / "run"), "--agent", "d001", "--repeats", "1"])
+    replayed = capsys.readouterr().out  # the worker's builds of d001's records, figures printed
+    held = report["agents"]["d001"]
+    assert f"{held['own_landmarks'] + held['peer_landmarks']} landmarks" in replayed, replayed
+    assert "the one build" in replayed and "ms each" in replayed, replayed
 
 
 def test_partition_healed_and_agent_killed_lose_nothing(tmp_path: Path) -> None:

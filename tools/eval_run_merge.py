@@ -18,6 +18,8 @@ import dataclasses  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from contextlib import contextmanager  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from drone_agent.mapping import GlobalMapBuilder, MapLandmark  # noqa: E402
@@ -33,15 +35,22 @@ from tools.swarm_sim.fleet import plan_fleet  # noqa: E402
 from tools.swarm_sim.report import accuracy, read_truth  # noqa: E402
 
 
+@contextmanager
+def copied_state(run_dir: Path, agent: str) -> Iterator[Path]:
+    """A scratch copy of the agent's state directory, to open without touching the run's own."""
+    with tempfile.TemporaryDirectory() as scratch:
+        state = Path(scratch) / "state"
+        shutil.copytree(run_dir / "agents" / agent / "state", state, ignore=shutil.ignore_patterns("state.lock"))
+        yield state
+
+
 def held_records(run_dir: Path, agent: str) -> tuple[list[MapLandmark], list[PairHint], dict[tuple[str, int], float]]:
     """The agent's landmarks, hints and landmark sigmas, read from a copy of its state (never the run's own)."""
     run = json.loads((run_dir / "run.json").read_text())
     key = load_swarm_key(run["nodes"][agent]["key_file"])
     swarm = run["swarm"]
     landmarks, hints, sigmas = [], [], {}
-    with tempfile.TemporaryDirectory() as scratch:
-        state = Path(scratch) / "state"
-        shutil.copytree(run_dir / "agents" / agent / "state", state, ignore=shutil.ignore_patterns("state.lock"))
+    with copied_state(run_dir, agent) as state:
         store = StateStore(state, agent, swarm)
         try:
             for held in store.all_landmarks():

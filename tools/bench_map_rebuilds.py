@@ -1,0 +1,108 @@
+"""What one agent's map worker spends on a finished swarm-sim run: its records replayed through the worker's
+own code (MapBuilding, one process, OPENBLAS_NUM_THREADS=1), best of --repeats.
+
+Prints, for the agent's landmarks and pair hints (read from a copy of its state, as tools/eval_run_merge):
+- one build of every landmark at once (the baseline: what a worker that sat out the flight does once);
+- the landmarks in windows of --window seconds of capture time, as a worker that keeps up during the
+  flight builds them, and the ratio of that total to the one build;
+- then every pair hint in a rebuild of its own, as they trickle in after the flights.
+    .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from drone_agent.runtime.config import MappingSection  # noqa: E402
+from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
+from drone_agent.runtime.map_worker import LandmarkRow, MapBuilding, Setup, landmark_row  # noqa: E402
+from drone_agent.runtime.state import StateStore  # noqa: E402
+from protocol import codec, models  # noqa: E402
+from protocol.auth import load_swarm_key  # noqa: E402
+from protocol.keys import landmark_key  # noqa: E402
+from tools.eval_run_merge import copied_state  # noqa: E402
+
+
+def held_rows(run_dir: Path, agent: str) -> tuple[Setup, list[tuple[float, LandmarkRow]], list[models.PairHint]]:
+    """The worker's setup, the agent's landmarks as (captured_at, row) in capture order, and its hints."""
+    run = json.loads((run_dir / "run.json").read_text())
+    key, swarm = load_swarm_key(run["nodes"][agent]["key_file"]), run["swarm"]
+    landmarks, hints = [], []
+    with copied_state(run_dir, agent) as state:
+        store = StateStore(state, agent, swarm)
+        try:
+            for held in store.all_landmarks():
+                record = codec.decode(held.blob, key, swarm=swarm, keyexpr=landmark_key(swarm, held.origin, held.seq))
+                if isinstance(record, models.PairHint):
+                    hints.append(record)
+                elif isinstance(record, models.LandmarkDescriptor):
+                    landmarks.append((record.captured_at, landmark_row(record)))
+        finally:
+            store.close()
+    landmarks.sort(key=lambda item: item[0])
+    return Setup(agent, swarm, key, mapping_params(MappingSection())), landmarks, hints
+
+
+def best_cpu(repeats: int, replay: Callable[[], int]) -> tuple[float, int]:
+    """The least CPU time of `repeats` replays, and how many builds one replay made."""
+    spent, builds = [], 0
+    for _ in range(repeats):
+        start = time.process_time()
+        builds = replay()
+        spent.append(time.process_time() - start)
+    return min(spent), builds
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--agent", default="d000")
+    parser.add_argument("--window", type=float, default=5.0, help="seconds of capture time per build")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    setup, landmarks, hints = held_rows(args.run_dir, args.agent)
+    rows = [row for _, row in landmarks]
+
+    def at_once() -> int:
+        MapBuilding(setup).build(rows, [])
+        return 1
+
+    def in_windows() -> int:
+        building, batch, builds = MapBuilding(setup), [], 0
+        edge = landmarks[0][0] + args.window
+        for captured_at, row in landmarks:
+            if captured_at >= edge and batch:
+                building.build(batch, [])
+                batch, builds = [], builds + 1
+                edge = captured_at + args.window
+            batch.append(row)
+        building.build(batch, [])
+        return builds + 1
+
+    building = MapBuilding(setup)
+    building.build(rows, [])
+
+    def hint_by_hint() -> int:
+        for hint in hints:
+            building.build([], [to_map_hint(hint)])
+        return len(hints)
+
+    once, _ = best_cpu(args.repeats, at_once)
+    windows, builds = best_cpu(args.repeats, in_windows)
+    print(f"{args.run_dir.name}, {args.agent}: {len(rows)} landmarks, {len(hints)} pair hints")
+    print(f"  one build of everything: {once:.2f} CPU-s (the baseline)")
+    print(f"  {builds} builds of {args.window:g} s windows: {windows:.2f} CPU-s, {windows / once:.1f}x the one build")
+    if hints:
+        spent, _ = best_cpu(1, hint_by_hint)
+        print(f"  then one rebuild per hint: {spent / len(hints) * 1e3:.0f} ms each, {spent:.2f} CPU-s in all")
+
+
+if __name__ == "__main__":
+    main()
