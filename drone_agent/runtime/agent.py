@@ -52,11 +52,6 @@ REPLAY_POSE_WAIT_S = 30.0
 LIVE_POSE_WAIT_S = 0.5
 MAX_OWN_COMMITS = 8  # own landmarks committing at once; then the frame loop waits (each holds its frame)
 MAX_FRAMES_IN_DETECTION = 4  # frames handed to the perception thread and not yet placed
-# A catch-up query gives up after gossip.fetch_timeout_s; the gossip core asks another peer only if the
-# loop has not handled its answer by this many times that. It asked at the query's own timeout, and on
-# a loaded machine (50 drones on 2 cores) the first answer then still came: the last drones up took
-# 1.2-1.5 MB of duplicates each (55-79 timeouts), 1.36-1.46x the bytes minimum.
-FETCH_DEADLINE_FACTOR = 3.0
 
 
 class FrameSource(Protocol):
@@ -143,8 +138,7 @@ class Agent:
         self._store = store
         try:
             core = GossipCore(self.id, random.Random(_seed(self.id)), loop.time(), self._gossip_config())
-            driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark,
-                                  query_timeout=self.config.gossip.fetch_timeout_s)
+            driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark)
             self._driver = driver
             self._restore(store, core)
             with ZenohLink(zenoh_config, self.swarm, self.id, self._decode, driver) as link:
@@ -202,7 +196,7 @@ class Agent:
         section = self.config.gossip
         return GossipConfig(trickle=TrickleParams(imin=section.digest_min_interval_s,
                                                   imax=section.digest_max_interval_s),
-                            fetch_timeout=FETCH_DEADLINE_FACTOR * section.fetch_timeout_s)
+                            fetch_timeout=section.fetch_timeout_s)
 
     def _restore(self, store: StateStore, core: GossipCore) -> None:
         """Everything held before a restart goes back into gossip and the map, nothing re-published."""

@@ -190,7 +190,10 @@ class GossipSection(_Section):
 
     digest_min_interval_s: Seconds = 4.0
     digest_max_interval_s: Seconds = 64.0
-    fetch_timeout_s: Seconds = 5.0
+    # A catch-up unanswered this long is asked of another peer. A late drone's queries queue for the
+    # loop's few worker threads (behind each other and the SQLite commits); at 5 s the first answers
+    # still came after the second ask: the last drones up at 50 took 1.2-1.5 MB of duplicates each.
+    fetch_timeout_s: Seconds = 15.0
 
     @model_validator(mode="after")
     def _ordered_intervals(self) -> GossipSection:
