@@ -15,7 +15,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -23,30 +22,16 @@ from pathlib import Path  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
 from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
 from drone_agent.runtime.map_worker import LandmarkRow, MapBuilding, Setup, landmark_row  # noqa: E402
-from drone_agent.runtime.state import StateStore  # noqa: E402
-from protocol import codec, models  # noqa: E402
-from protocol.auth import load_swarm_key  # noqa: E402
-from protocol.keys import landmark_key  # noqa: E402
-from tools.eval_run_merge import copied_state  # noqa: E402
+from protocol import models  # noqa: E402
+from tools.eval_run_merge import held_messages  # noqa: E402
 
 
 def held_rows(run_dir: Path, agent: str) -> tuple[Setup, list[tuple[float, LandmarkRow]], list[models.PairHint]]:
     """The worker's setup, the agent's landmarks as (captured_at, row) in capture order, and its hints."""
-    run = json.loads((run_dir / "run.json").read_text())
-    key, swarm = load_swarm_key(run["nodes"][agent]["key_file"]), run["swarm"]
-    landmarks, hints = [], []
-    with copied_state(run_dir, agent) as state:
-        store = StateStore(state, agent, swarm)
-        try:
-            for held in store.all_landmarks():
-                record = codec.decode(held.blob, key, swarm=swarm, keyexpr=landmark_key(swarm, held.origin, held.seq))
-                if isinstance(record, models.PairHint):
-                    hints.append(record)
-                elif isinstance(record, models.LandmarkDescriptor):
-                    landmarks.append((record.captured_at, landmark_row(record)))
-        finally:
-            store.close()
-    landmarks.sort(key=lambda item: item[0])
+    swarm, key, records = held_messages(run_dir, agent)
+    landmarks = sorted(((r.captured_at, landmark_row(r)) for r in records if isinstance(r, models.LandmarkDescriptor)),
+                       key=lambda item: item[0])
+    hints = [r for r in records if isinstance(r, models.PairHint)]
     return Setup(agent, swarm, key, mapping_params(MappingSection())), landmarks, hints
 
 

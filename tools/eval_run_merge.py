@@ -44,26 +44,32 @@ def copied_state(run_dir: Path, agent: str) -> Iterator[Path]:
         yield state
 
 
-def held_records(run_dir: Path, agent: str) -> tuple[list[MapLandmark], list[PairHint], dict[tuple[str, int], float]]:
-    """The agent's landmarks, hints and landmark sigmas, read from a copy of its state (never the run's own)."""
+def held_messages(run_dir: Path, agent: str) -> tuple[str, bytes, list[models.LandmarkDescriptor | models.PairHint]]:
+    """The run's swarm id and key, and every record the agent held, decoded, from a copy of its state."""
     run = json.loads((run_dir / "run.json").read_text())
     key = load_swarm_key(run["nodes"][agent]["key_file"])
     swarm = run["swarm"]
-    landmarks, hints, sigmas = [], [], {}
     with copied_state(run_dir, agent) as state:
         store = StateStore(state, agent, swarm)
         try:
-            for held in store.all_landmarks():
-                record = codec.decode(held.blob, key, swarm=swarm, keyexpr=landmark_key(swarm, held.origin, held.seq))
-                if isinstance(record, models.PairHint):
-                    hints.append(to_map_hint(record))
-                elif isinstance(record, models.LandmarkDescriptor):
-                    landmark = to_map_landmark(landmark_row(record))
-                    if landmark is not None:
-                        landmarks.append(landmark)
-                        sigmas[landmark.key] = record.sigma
+            records = [codec.decode(held.blob, key, swarm=swarm, keyexpr=landmark_key(swarm, held.origin, held.seq))
+                       for held in store.all_landmarks()]
         finally:
             store.close()
+    return swarm, key, [r for r in records if isinstance(r, (models.LandmarkDescriptor, models.PairHint))]
+
+
+def held_records(run_dir: Path, agent: str) -> tuple[list[MapLandmark], list[PairHint], dict[tuple[str, int], float]]:
+    """The agent's landmarks, hints and landmark sigmas, read from a copy of its state (never the run's own)."""
+    landmarks, hints, sigmas = [], [], {}
+    for record in held_messages(run_dir, agent)[2]:
+        if isinstance(record, models.PairHint):
+            hints.append(to_map_hint(record))
+            continue
+        landmark = to_map_landmark(landmark_row(record))
+        if landmark is not None:
+            landmarks.append(landmark)
+            sigmas[landmark.key] = record.sigma
     return landmarks, hints, sigmas
 
 
