@@ -210,8 +210,7 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
                     _rounded(f.root_from_origin.translation, MM)] for o, f in sorted(frames.items())],
         "edges": [[a, b, s.inliers] for (a, b), s in sorted(pairs.items()) if s.accepted],
     }
-    positions = (np.array([lm.position for lm in landmarks], dtype=np.float64).reshape(-1, 3) if landmarks
-                 else np.zeros((0, 3)))
+    positions = np.array([lm.position for lm in landmarks], dtype=np.float64).reshape(-1, 3)
     columns = [
         [number[lm.frame] for lm in landmarks],
         [len(lm.sources) for lm in landmarks],
