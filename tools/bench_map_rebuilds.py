@@ -71,21 +71,18 @@ def main(argv: list[str] | None = None) -> None:
         building.build(batch, [])
         return builds + 1
 
-    building = MapBuilding(setup)
-    building.build(rows, [])
-
-    def hint_by_hint() -> int:
-        for hint in hints:
-            building.build([], [to_map_hint(hint)])
-        return len(hints)
-
     once, _ = best_cpu(args.repeats, at_once)
     windows, builds = best_cpu(args.repeats, in_windows)
     print(f"{args.run_dir.name}, {args.agent}: {len(rows)} landmarks, {len(hints)} pair hints")
     print(f"  one build of everything: {once:.2f} CPU-s (the baseline)")
     print(f"  {builds} builds of {args.window:g} s windows: {windows:.2f} CPU-s, {windows / once:.1f}x the one build")
     if hints:
-        spent, _ = best_cpu(1, hint_by_hint)
+        building, map_hints = MapBuilding(setup), [to_map_hint(hint) for hint in hints]
+        building.build(rows, [])
+        start = time.process_time()
+        for hint in map_hints:
+            building.build([], [hint])
+        spent = time.process_time() - start
         print(f"  then one rebuild per hint: {spent / len(hints) * 1e3:.0f} ms each, {spent:.2f} CPU-s in all")
 
 
