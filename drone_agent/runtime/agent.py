@@ -13,11 +13,12 @@ import hashlib
 import json
 import logging
 import random
-from collections import deque
-from collections.abc import AsyncIterator, Callable, Coroutine
+import time
+from collections import Counter, deque
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import cv2
 import numpy as np
@@ -46,6 +47,7 @@ from protocol.errors import ProtocolError
 from protocol.keys import KeyKind, image_key, landmark_key, map_key, parse_key, status_key
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
@@ -122,6 +124,7 @@ class Agent:
         self._commits: set[asyncio.Task[None]] = set()  # own landmarks and hints being committed
         self._own_seq = asyncio.Lock()  # landmarks and hints share one seq space: number and commit in turn
         self._pose_waiter: tuple[float, asyncio.Future[None]] | None = None  # (frame time, woken once covered)
+        self.frame_waits: Counter[str] = Counter()  # seconds the frame loop waited, by what it waited for
         self._started_at = 0.0
         # RDE and the JPEG of each landmark, in order, off the loop that routes everything else.
         self._perception = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
@@ -234,11 +237,12 @@ class Agent:
         loop = asyncio.get_running_loop()
         detecting: deque[asyncio.Future[list[LandmarkCandidate]]] = deque()
         last_t: float | None = None
-        async for frame in self.camera.frames():
+        frames = self.camera.frames()
+        while (frame := await self._waited("the camera", anext(frames, None))) is not None:
             last_t = frame.t
             detecting.append(loop.run_in_executor(self._perception, self.pipeline.detect, frame.image, frame.t))
             while detecting and (detecting[0].done() or len(detecting) > MAX_FRAMES_IN_DETECTION):
-                await self._place(await detecting.popleft(), wait_s)
+                await self._place(await self._waited("detection", detecting.popleft()), wait_s)
             if stop.is_set():
                 return
         while detecting:
@@ -249,8 +253,9 @@ class Agent:
             await self._publish_beside(observation)
         health = self.camera.health
         log.info("camera source ended: %s after %d frames (%d dropped, %d unreadable); %d landmarks, "
-                 "skipped %s", health.state, health.frames, health.dropped, health.unreadable,
-                 self.own_landmarks, dict(self.pipeline.skipped))
+                 "skipped %s; the frame loop waited %s", health.state, health.frames, health.dropped,
+                 health.unreadable, self.own_landmarks, dict(self.pipeline.skipped),
+                 ", ".join(f"{s:.1f} s for {what}" for what, s in self.frame_waits.most_common()) or "never")
         if self.exit_when_replayed:
             await self._settle()
             stop.set()
@@ -262,7 +267,7 @@ class Agent:
         waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._pose_waiter = (t, waiter)
         try:
-            await asyncio.wait_for(waiter, timeout)
+            await self._waited("poses", asyncio.wait_for(waiter, timeout))
         except TimeoutError:
             pass
         finally:
@@ -292,7 +297,15 @@ class Agent:
         """Commit and publish an own landmark in its own task; wait only while MAX_OWN_COMMITS are open."""
         self._beside(self._publish_own(observation))
         while len(self._commits) > MAX_OWN_COMMITS:
-            await asyncio.wait(tuple(self._commits), return_when=asyncio.FIRST_COMPLETED)
+            await self._waited("commits", asyncio.wait(tuple(self._commits), return_when=asyncio.FIRST_COMPLETED))
+
+    async def _waited(self, what: str, awaitable: Awaitable[T]) -> T:
+        """Await `awaitable`, adding the time it took to frame_waits[what] (what slows the camera)."""
+        start = time.monotonic()
+        try:
+            return await awaitable
+        finally:
+            self.frame_waits[what] += time.monotonic() - start
 
     def _beside(self, work: Coroutine[Any, Any, None]) -> None:
         """Run a commit as a task the stop waits for; commits take their seq in the order they start."""
