@@ -58,6 +58,25 @@ def test_add_own_refuses_a_seq_out_of_order(tmp_path: Path) -> None:
         assert store.blobs("d1", 0, 5) == [(0, b"a")]
 
 
+def test_own_records_commit_as_one_group_or_not_at_all(tmp_path: Path) -> None:
+    with StateStore(tmp_path, "d1", "s") as store:
+        store.add_own(0, b"a", None)
+        before = store.commits
+        store.add_own_many([(1, b"b", b"\xff\xd8b"), (2, b"c", None), (3, b"d", None)])
+        assert store.commits == before + 1
+        assert store.allocate_seq() == 4
+        with pytest.raises(ValueError, match="out of order"):
+            store.add_own_many([(4, b"e", None), (6, b"gap", None)])  # the good first one is not kept either
+        with pytest.raises(TypeError):
+            store.add_own_many([(4, b"e", None), (5, "not bytes", None)])  # type: ignore[list-item]
+        store.add_own_many([])
+        assert store.commits == before + 1
+        assert store.allocate_seq() == 4
+    with StateStore(tmp_path, "d1", "s") as store:
+        assert store.blobs("d1", 0, 10) == [(0, b"a"), (1, b"b"), (2, b"c"), (3, b"d")]
+        assert store.own_image(1) == b"\xff\xd8b"
+
+
 def test_peer_duplicates_are_harmless_and_version_vector_counts_contiguous(tmp_path: Path) -> None:
     with StateStore(tmp_path, "d1", "s") as store:
         batch = [HeldLandmark("p2", seq, blob_for("p2", seq)) for seq in (0, 1, 2, 4)]

@@ -164,6 +164,35 @@ def test_a_directed_sync_get_is_answered_only_by_its_target() -> None:
     asyncio.run(main())
 
 
+def test_waiting_gets_hold_no_thread_so_worker_threads_stay_free() -> None:
+    """More unanswered gets than the loop has worker threads: a to_thread call still runs while they wait."""
+    async def main() -> None:
+        server_port = free_port()
+        held: list[zenoh.Query] = []
+        with zenoh.open(build_config(loopback_settings(server_port, ()))) as session, ZenohLink(
+            build_config(loopback_settings(free_port(), (server_port,))), SWARM, "a0", decode, Recorder()
+        ) as link:
+            queryable = session.declare_queryable(sync_key(SWARM, "a9"), held.append)
+            workers = min(32, (os.cpu_count() or 1) + 4)  # asyncio's default executor
+            gets: list[asyncio.Task[list[Received]]] = []
+            for _ in range(20):  # the queryable's declaration may still be on its way: bounded retries
+                gets = [asyncio.create_task(link.get(sync_key(SWARM, "a9"), b"?", timeout=10.0))
+                        for _ in range(workers + 4)]
+                if await until(lambda: len(held) == len(gets), attempts=50):
+                    break
+                held.clear()
+                await asyncio.gather(*gets)
+            assert len(held) == len(gets)
+            assert await asyncio.to_thread(lambda: "a thread was free") == "a thread was free"
+            assert not any(get.done() for get in gets)
+            held.clear()  # a query ends when its last reference goes
+            assert await until(lambda: all(get.done() for get in gets))
+            assert all(get.result() == [] for get in gets)
+            queryable.undeclare()
+
+    asyncio.run(main())
+
+
 def test_a_peer_that_goes_away_is_seen_by_liveliness() -> None:
     async def main() -> None:
         with links(2) as [(a, ra), (b, rb)]:

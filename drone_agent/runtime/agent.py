@@ -40,7 +40,7 @@ from drone_agent.runtime.pose_feed import PoseFeed
 from drone_agent.runtime.sdnotify import Notifier, keep_watchdog
 from drone_agent.runtime.state import HeldLandmark, StateStore
 from drone_agent.runtime.zenoh_config import config_from_inserts
-from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
+from drone_agent.runtime.zenoh_link import QUERY_END_MARGIN_S, IncomingQuery, Received, ZenohLink
 from protocol import codec, models
 from protocol.auth import load_swarm_key
 from protocol.errors import ProtocolError
@@ -48,11 +48,15 @@ from protocol.keys import KeyKind, image_key, landmark_key, map_key, parse_key, 
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+OwnRecord = models.LandmarkDescriptor | models.PairHint
 
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
 LIVE_POSE_WAIT_S = 0.5
-MAX_OWN_COMMITS = 8  # own landmarks committing at once; then the frame loop waits (each holds its frame)
+# Own landmarks committing at once; then the frame loop waits. Each holds its frame until its JPEG is
+# made (the landmarks of one frame share it): 16 is at most ~15 MB at 640x480. At 8, the bursts of a
+# frame that ends several drops kept 50 crowded drones' frame loops waiting half of every flight.
+MAX_OWN_COMMITS = 16
 MAX_FRAMES_IN_DETECTION = 4  # frames handed to the perception thread and not yet placed
 
 
@@ -67,6 +71,12 @@ class FrameSource(Protocol):
     def stop(self) -> None: ...
 
     def frames(self) -> AsyncIterator[Frame]: ...
+
+
+def _fail(future: asyncio.Future[Any], exc: BaseException) -> None:
+    """Hand `exc` to whoever awaits `future`, unless it has stopped waiting."""
+    if not future.done():
+        future.set_exception(exc)
 
 
 def make_estimator(kind: str) -> PoseEstimator:
@@ -122,12 +132,18 @@ class Agent:
         self._mavlink: MavlinkSource | None = None
         self._pending_peers: list[HeldLandmark] = []
         self._commits: set[asyncio.Task[None]] = set()  # own landmarks and hints being committed
-        self._own_seq = asyncio.Lock()  # landmarks and hints share one seq space: number and commit in turn
+        # Landmarks and hints share one seq space: one committer task numbers and commits them in groups.
+        self._own_waiting: list[tuple[Callable[[int], OwnRecord], np.ndarray | None, asyncio.Future[OwnRecord]]] = []
+        self._own_committer: asyncio.Task[None] | None = None
         self._pose_waiter: tuple[float, asyncio.Future[None]] | None = None  # (frame time, woken once covered)
         self.frame_waits: Counter[str] = Counter()  # seconds the frame loop waited, by what it waited for
+        self.seconds_to_durable = 0.0  # summed over own landmarks, from kept to committed
+        self.own_groups = 0  # own-record commits (each a group of records, one fsync)
         self._started_at = 0.0
-        # RDE and the JPEG of each landmark, in order, off the loop that routes everything else.
+        # RDE, in order, off the loop that routes everything else; own records' JPEGs and commits, in
+        # order, in one trip each (every hop between threads costs a crowded machine its share of a second).
         self._perception = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
+        self._state_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="state")
 
     # --- the run ------------------------------------------------------------------------------
 
@@ -141,7 +157,8 @@ class Agent:
         self._store = store
         try:
             core = GossipCore(self.id, random.Random(_seed(self.id)), loop.time(), self._gossip_config())
-            driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark)
+            driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark,
+                                  query_timeout=self.config.gossip.fetch_timeout_s)
             self._driver = driver
             self._restore(store, core)
             with ZenohLink(zenoh_config, self.swarm, self.id, self._decode, driver) as link:
@@ -187,6 +204,7 @@ class Agent:
             results = await asyncio.gather(*tasks, return_exceptions=True)
             await asyncio.gather(*self._commits, return_exceptions=True)  # commits in flight finish
             self._perception.shutdown(wait=False, cancel_futures=True)
+            self._state_thread.shutdown(wait=True)
             for task, result in zip(tasks, results):
                 if isinstance(result, Exception):
                     log.error("task %s failed: %r", task.get_name(), result)
@@ -199,7 +217,10 @@ class Agent:
         section = self.config.gossip
         return GossipConfig(trickle=TrickleParams(imin=section.digest_min_interval_s,
                                                   imax=section.digest_max_interval_s),
-                            fetch_timeout=section.fetch_timeout_s)
+                            # A backstop for a query whose end never reaches the loop: it must not fire
+                            # while the query (fetch_timeout_s long) may still be answered, or the
+                            # second ask brings duplicates (489 early asks in a 50-drone run).
+                            fetch_timeout=section.fetch_timeout_s + 2 * QUERY_END_MARGIN_S)
 
     def _restore(self, store: StateStore, core: GossipCore) -> None:
         """Everything held before a restart goes back into gossip and the map, nothing re-published."""
@@ -256,6 +277,9 @@ class Agent:
                  "skipped %s; the frame loop waited %s", health.state, health.frames, health.dropped,
                  health.unreadable, self.own_landmarks, dict(self.pipeline.skipped),
                  ", ".join(f"{s:.1f} s for {what}" for what, s in self.frame_waits.most_common()) or "never")
+        if self.own_landmarks:
+            log.info("own landmarks: %d in %d commits, %.2f s from kept to durable on average",
+                     self.own_landmarks, self.own_groups, self.seconds_to_durable / self.own_landmarks)
         if self.exit_when_replayed:
             await self._settle()
             stop.set()
@@ -314,18 +338,15 @@ class Agent:
         task.add_done_callback(self._commits.discard)
 
     async def _publish_own(self, observation: Observation) -> None:
-        """Number, encode and commit the landmark, then publish it: state first, so nothing is lost.
-
-        The JPEG is made in the perception thread, in order, so landmarks still take seqs in the order
-        they were observed."""
-        ok, jpeg = await asyncio.get_running_loop().run_in_executor(
-            self._perception, cv2.imencode, ".jpg", observation.frame,
-            [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
+        """Number, encode and commit the landmark with its JPEG, then publish it: state first, so
+        nothing is lost. Landmarks take seqs in the order they were observed."""
+        asked = time.monotonic()
         descriptor = await self._commit_own(lambda seq: models.LandmarkDescriptor(
             origin=self.id, seq=seq, captured_at=max(0.0, observation.captured_at),
             position=observation.position, sigma=observation.sigma, scheme=MAP_SCHEME,
             histogram=observation.histogram.tobytes(), density=observation.density, has_image=True,
-        ), jpeg.tobytes() if ok else None)
+        ), observation.frame)
+        self.seconds_to_durable += time.monotonic() - asked
         assert isinstance(descriptor, models.LandmarkDescriptor)
         self.map.add(descriptor)
         self.own_landmarks += 1
@@ -334,18 +355,69 @@ class Agent:
         log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, descriptor.seq,
                  observation.position[0], observation.position[1], observation.sigma)
 
-    async def _commit_own(self, record_at: Callable[[int], models.LandmarkDescriptor | models.PairHint],
-                          jpeg: bytes | None) -> models.LandmarkDescriptor | models.PairHint:
-        """The next own seq's record, committed to state and then published (one at a time)."""
-        store, driver = self._store, self._driver
-        assert store is not None and driver is not None
-        async with self._own_seq:
-            seq = await asyncio.to_thread(store.allocate_seq)
-            record = record_at(seq)
-            blob = self._encode(record)
-            await asyncio.to_thread(store.add_own, seq, blob, jpeg)
-            driver.add_local(seq, blob)
-        return record
+    async def _commit_own(self, record_at: Callable[[int], OwnRecord], frame: np.ndarray | None) -> OwnRecord:
+        """The next own seq's record (with the JPEG of `frame`, if any) committed to state, then published.
+
+        Records asked for while a group is being committed wait for the next group and share its
+        one trip to the state thread and its one fsync, taking seqs in the order they were asked for."""
+        future: asyncio.Future[OwnRecord] = asyncio.get_running_loop().create_future()
+        self._own_waiting.append((record_at, frame, future))
+        if self._own_committer is None or self._own_committer.done():
+            self._own_committer = asyncio.get_running_loop().create_task(self._commit_waiting_own())
+        return await future
+
+    async def _commit_waiting_own(self) -> None:
+        """Commit the waiting own records in groups until none is left; each is published once durable."""
+        driver = self._driver
+        assert driver is not None
+        loop = asyncio.get_running_loop()
+        while self._own_waiting:
+            waiting, self._own_waiting = self._own_waiting, []
+            try:
+                outcomes = await loop.run_in_executor(self._state_thread, self._store_own,
+                                                      [(record_at, frame) for record_at, frame, _ in waiting])
+            except Exception as exc:  # noqa: BLE001 - every caller hears why its record is not durable
+                for _, _, future in waiting:
+                    _fail(future, exc)
+                continue
+            self.own_groups += 1
+            for (_, _, future), outcome in zip(waiting, outcomes):
+                if isinstance(outcome, Exception):
+                    _fail(future, outcome)
+                    continue
+                record, blob = outcome
+                driver.add_local(record.seq, blob)
+                if not future.done():
+                    future.set_result(record)
+
+    def _store_own(self, asked: list[tuple[Callable[[int], OwnRecord], np.ndarray | None]]
+                   ) -> list[tuple[OwnRecord, bytes] | Exception]:
+        """In the state thread: each record's JPEG, seq and encoding, then all of them in one commit.
+
+        A record that cannot be built is its caller's error and takes no seq; if the commit fails,
+        it raises and none of them is durable."""
+        store = self._store
+        assert store is not None
+        next_seq = store.allocate_seq()
+        outcomes: list[tuple[OwnRecord, bytes] | Exception] = []
+        rows: list[tuple[int, bytes, bytes | None]] = []
+        for record_at, frame in asked:
+            try:
+                jpeg = None if frame is None else self._jpeg(frame)
+                record = record_at(next_seq + len(rows))
+                blob = self._encode(record)
+            except Exception as exc:  # noqa: BLE001 - this record's fault, not its group's
+                outcomes.append(exc)
+                continue
+            rows.append((record.seq, blob, jpeg))
+            outcomes.append((record, blob))
+        store.add_own_many(rows)
+        return outcomes
+
+    def _jpeg(self, frame: np.ndarray) -> bytes | None:
+        """The frame as a JPEG at the configured quality; None if OpenCV cannot encode it."""
+        ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
+        return jpeg.tobytes() if ok else None
 
     def _hint_found(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
         """The map's own search found an alignment worth telling: publish it (off this callback)."""

@@ -190,9 +190,9 @@ class GossipSection(_Section):
 
     digest_min_interval_s: Seconds = 4.0
     digest_max_interval_s: Seconds = 64.0
-    # A catch-up unanswered this long is asked of another peer. A late drone's queries queue for the
-    # loop's few worker threads (behind each other and the SQLite commits); at 5 s the first answers
-    # still came after the second ask: the last drones up at 50 took 1.2-1.5 MB of duplicates each.
+    # A catch-up query waits this long for its peer's answer, then the rest is asked of another peer.
+    # On a crowded laptop a peer's loop may take seconds to answer: with 2 s queries, 50 agents served
+    # 541k catch-up records (320 MB), most of them after their query had ended, to end up holding 315k.
     fetch_timeout_s: Seconds = 15.0
 
     @model_validator(mode="after")

@@ -3,7 +3,8 @@
 Durability: WAL with ``synchronous=FULL``, so every commit is fsynced before it returns. An own
 landmark is published only after ``add_own`` returns; with NORMAL a power cut could roll back
 landmarks peers already hold, and the restarted agent would reuse their seqs for new landmarks.
-Landmarks are rare (a few a minute), so one fsync each costs nothing that matters.
+Own records waiting together commit together (``add_own_many``: one fsync): 50 agents on one disk
+fsyncing each landmark in turn kept their cameras waiting for most of a flight.
 
 Threads: one ``StateStore`` serialises its calls with a lock and may be used from any thread.
 The asyncio agent must not block its loop on an fsync: call it with ``await asyncio.to_thread(...)``
@@ -11,11 +12,12 @@ or through a one-thread executor (which also keeps writes in the order they were
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import sqlite3
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -79,6 +81,7 @@ class StateStore:
         self.swarm_id = swarm_id
         self.path = Path(state_dir) / STATE_FILE_NAME
         self._lock = threading.Lock()
+        self.commits = 0  # transactions committed (each one fsync) since opening
         self._lock_fd = self._take_directory_lock(Path(state_dir))
         try:
             self._db = self._connect()
@@ -177,8 +180,17 @@ class StateStore:
                     "use another state directory"
                 )
 
-    def _transaction(self) -> _Transaction:
-        return _Transaction(self._db)
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """BEGIN IMMEDIATE ... COMMIT (counted in `commits`), rolled back if the body raises."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
+        self.commits += 1
 
     def _query_next_seq(self) -> int:
         last = self._db.execute("SELECT MAX(seq) FROM own_landmark").fetchone()[0]
@@ -220,18 +232,25 @@ class StateStore:
 
     def add_own(self, seq: int, blob: bytes, jpeg: bytes | None) -> None:
         """Commit own landmark ``seq`` (its encoded descriptor and frame) durably; publish after."""
-        check_seq(seq)
-        _check_blob(blob, "blob")
-        if jpeg is not None:
-            _check_blob(jpeg, "jpeg")
+        self.add_own_many([(seq, blob, jpeg)])
+
+    def add_own_many(self, records: Sequence[tuple[int, bytes, bytes | None]]) -> None:
+        """Commit own records (seq, blob, jpeg or None), seqs consecutive from the next one, in one
+        transaction: all of them durably, or none."""
+        for seq, blob, jpeg in records:
+            check_seq(seq)
+            _check_blob(blob, "blob")
+            if jpeg is not None:
+                _check_blob(jpeg, "jpeg")
+        if not records:
+            return
         with self._lock:
-            if seq != self._next_seq:
-                raise ValueError(f"own seq {seq} out of order: the next own seq is {self._next_seq}")
+            for expected, (seq, _, _) in enumerate(records, start=self._next_seq):
+                if seq != expected:
+                    raise ValueError(f"own seq {seq} out of order: the next own seq is {expected}")
             with self._transaction():
-                self._db.execute(
-                    "INSERT INTO own_landmark (seq, blob, jpeg) VALUES (?, ?, ?)", (seq, blob, jpeg)
-                )
-            self._next_seq = seq + 1
+                self._db.executemany("INSERT INTO own_landmark (seq, blob, jpeg) VALUES (?, ?, ?)", records)
+            self._next_seq = records[-1][0] + 1
 
     def own_image(self, seq: int) -> bytes | None:
         """The JPEG frame of own landmark ``seq``, or None if unknown or stored without one."""
@@ -353,21 +372,3 @@ class StateStore:
                 "ON CONFLICT (name) DO UPDATE SET value = excluded.value",
                 rows,
             )
-
-
-class _Transaction:
-    """BEGIN IMMEDIATE ... COMMIT, rolled back if the body raises."""
-
-    def __init__(self, db: sqlite3.Connection) -> None:
-        self._db = db
-
-    def __enter__(self) -> None:
-        self._db.execute("BEGIN IMMEDIATE")
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self._db.execute("ROLLBACK" if exc_type is not None else "COMMIT")

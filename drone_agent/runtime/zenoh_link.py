@@ -2,9 +2,10 @@
 
 Thin on purpose (the gossip logic is the pure core's): it declares the subscribers for peers'
 landmarks and digests, the liveliness token and subscriber, and the queryables the agent serves;
-it puts, and runs gets in a worker thread (a blocking get on the loop thread cannot reach this
-process's own queryables). Zenoh callbacks only append to a bounded deque and wake the loop once
-per batch. Payloads stay opaque bytes: an injected `decode(key, payload)` judges them, and what it
+it puts, and gets with callbacks: a get holds no thread while it waits (queries that held the
+loop's worker threads kept 50 agents' state commits and catch-ups waiting for one another), and
+replies still reach this process's own queryables. Zenoh callbacks only append to a bounded deque
+and wake the loop once per batch. Payloads stay opaque bytes: an injected `decode(key, payload)` judges them, and what it
 rejects is counted per reason and per peer and logged at most once per peer per minute, never raised.
 """
 from __future__ import annotations
@@ -39,6 +40,12 @@ UNKNOWN_PEER = "?"
 MAX_TRACKED_PEERS = 1024  # forged ids must not grow the per-peer tables without bound
 DRAIN_CHUNK = 16  # messages handled per turn of the loop: a catch-up burst never holds a frame back
 Decoder = Callable[[str, bytes], object]
+QUERY_END_MARGIN_S = 5.0
+
+
+def _resolve(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,10 +205,10 @@ class ZenohLink:
         self._count_out(kind, len(payload))
 
     async def get(self, selector: str, payload: bytes | None = None, timeout: float = 2.0) -> list[Received]:
-        """Query `selector` from a worker thread; the replies that decode, counted under its kind."""
+        """Query `selector`; once it ends (or `timeout` passes), the replies that decode, counted under its kind."""
         kind = parse_key(selector).kind
         self._count_out(kind, len(payload or b""))
-        raw = await asyncio.to_thread(self._blocking_get, selector, payload, timeout)
+        raw = await self._replies(selector, payload, timeout)
         out: list[Received] = []
         for key, body in raw:
             self._count_in(kind, len(body))
@@ -262,24 +269,40 @@ class ZenohLink:
             with self._lock:
                 self._wake_pending = False
 
-    def _blocking_get(self, selector: str, payload: bytes | None, timeout: float) -> list[tuple[str, bytes]]:
+    async def _replies(self, selector: str, payload: bytes | None, timeout: float) -> list[tuple[str, bytes]]:
+        """(key, payload) of a query's first max_replies good replies, collected on Zenoh's threads."""
+        loop = asyncio.get_running_loop()
+        ended: asyncio.Future[None] = loop.create_future()
         out: list[tuple[str, bytes]] = []
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            sample = reply.ok
+            if sample is not None and len(out) < self._max_replies:
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+        def on_end() -> None:  # Zenoh drops the callback once the query is over
+            try:
+                loop.call_soon_threadsafe(_resolve, ended)
+            except RuntimeError:  # the loop has closed: nobody is waiting any more
+                pass
+
         try:
-            replies = self._require_session().get(
+            self._require_session().get(
                 selector,
+                zenoh.handlers.Callback(on_reply, on_end),
                 payload=payload,
                 target=zenoh.QueryTarget.ALL,
                 consolidation=zenoh.ConsolidationMode.NONE,
                 accept_replies=zenoh.ReplyKeyExpr.ANY,
                 timeout=timeout,
             )
-            for reply in replies:
-                sample = reply.ok
-                if sample is not None and len(out) < self._max_replies:
-                    out.append((str(sample.key_expr), sample.payload.to_bytes()))
+            # Zenoh ends every query by its timeout; the margin only bounds a wait it would never end.
+            await asyncio.wait_for(asyncio.shield(ended), timeout + QUERY_END_MARGIN_S)
         except zenoh.ZError as error:  # e.g. the session closed mid-query: what came is kept
             LOG.info("get %s ended early: %s", selector, error)
-        return out
+        except TimeoutError:
+            LOG.warning("get %s did not end within %.1f s of its timeout", selector, QUERY_END_MARGIN_S)
+        return list(out)
 
     # --- the loop thread ----------------------------------------------------------------------
 
