@@ -7,6 +7,7 @@ and (when given) agreement with the key expression it arrived on. Every rejectio
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,11 @@ from protocol.models import (
     KIND_OF,
     MAX_FUSED_LANDMARKS,
     MAX_IMAGE_BYTES,
+    MAX_METRES,
+    MAX_SOURCES_PER_LANDMARK,
     PROTOCOL_VERSION,
+    FramePose,
+    GlobalMap,
     LandmarkDescriptor,
     LandmarkImage,
     Message,
@@ -28,7 +33,7 @@ from protocol.models import (
     PairHint,
     author_of,
 )
-from protocol.wire import decode_body, encode_body
+from protocol.wire import FusedRow, decode_body, encode_body, map_body
 
 MAX_BYTES: dict[MessageKind, int] = {
     MessageKind.DESCRIPTOR: 1024,
@@ -71,14 +76,36 @@ class Envelope:
 
 def encode(message: Message, key: bytes, *, swarm: str) -> bytes:
     """Sign and encode `message` for `swarm`; raise ValueError if it would exceed its kind's size cap."""
-    check_swarm_key(key)
-    check_id(swarm, "swarm id")
     kind = KIND_OF.get(type(message))
     if kind is None:
         raise TypeError(f"not a protocol message: {type(message).__name__}")
-    signed = msgpack.packb(
-        (PROTOCOL_VERSION, int(kind), swarm, author_of(message), encode_body(message)), use_bin_type=True
-    )
+    return _sealed(kind, author_of(message), encode_body(message), key, swarm)
+
+
+def encode_map(agent: str, consensus_origin: str, map_hash: str, frames: Mapping[str, FramePose],
+               landmarks: Sequence[FusedRow], key: bytes, *, swarm: str) -> bytes:
+    """The bytes of encode(GlobalMap(...)) of these frames and fused landmarks, with no model per landmark.
+
+    A map worker seals thousands of fused landmarks every build; their models were most of a
+    snapshot's cost. The rows' counts and values are checked as the model would check them; their
+    sources' ids and seqs come from descriptors validated when they arrived. ValueError if one is
+    out of range or the map exceeds its cap."""
+    header = GlobalMap(agent=agent, consensus_origin=consensus_origin, map_hash=map_hash, frames=frames, landmarks=())
+    if len(landmarks) > MAX_FUSED_LANDMARKS:
+        raise ValueError(f"{len(landmarks)} fused landmarks; at most {MAX_FUSED_LANDMARKS}")
+    for x, y, z, sigma, sources in landmarks:
+        if not (all(-MAX_METRES <= v <= MAX_METRES for v in (x, y, z)) and 0.0 <= sigma <= MAX_METRES
+                and 1 <= len(sources) <= MAX_SOURCES_PER_LANDMARK):
+            raise ValueError(f"fused landmark out of range: position ({x}, {y}, {z}), sigma {sigma}, "
+                             f"{len(sources)} sources")
+    body = map_body(header.consensus_origin, header.map_hash, header.frames, landmarks)
+    return _sealed(MessageKind.GLOBAL_MAP, agent, body, key, swarm)
+
+
+def _sealed(kind: MessageKind, author: str, body: tuple[Any, ...], key: bytes, swarm: str) -> bytes:
+    check_swarm_key(key)
+    check_id(swarm, "swarm id")
+    signed = msgpack.packb((PROTOCOL_VERSION, int(kind), swarm, author, body), use_bin_type=True)
     if len(signed) + MAC_BYTES > MAX_BYTES[kind]:
         raise ValueError(f"{kind.name.lower()} encodes to {len(signed) + MAC_BYTES} bytes; cap is {MAX_BYTES[kind]}")
     return bytes(signed) + sign(key, signed)

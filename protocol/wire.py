@@ -7,7 +7,7 @@ as sorted arrays of pairs, so equal messages encode to equal bytes.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 from pydantic import ValidationError
@@ -38,6 +38,8 @@ from protocol.models import (
 _DESCRIPTOR_FLOATS = struct.Struct("<d5f")  # captured_at; x, y, z, sigma, density
 _VEC3 = struct.Struct("<3f")
 _FUSED_FLOATS = struct.Struct("<4f")  # x, y, z, sigma
+# A fused landmark as plain values: x, y, z, sigma and its sources' (origin, seq).
+FusedRow = tuple[float, float, float, float, tuple[tuple[str, int], ...]]
 _POSE = struct.Struct("<4d")  # x, y, z, yaw
 _ROTATION = struct.Struct("<9d")
 _SEQ_PAIR = struct.Struct("<2I")  # a pair hint's match: (seq in a, seq in b)
@@ -131,16 +133,20 @@ def _status_body(m: Status) -> tuple[Any, ...]:
     )
 
 
-def _map_body(m: GlobalMap) -> tuple[Any, ...]:
-    frames = tuple(
+def map_body(consensus_origin: str, map_hash: str, frames: Mapping[str, FramePose],
+             landmarks: Iterable[FusedRow]) -> tuple[Any, ...]:
+    """A GlobalMap's body from its frames and its fused landmarks as plain rows."""
+    frame_rows = tuple(
         (origin, _POSE.pack(p.x, p.y, p.z, p.yaw), None if p.rotation is None else _ROTATION.pack(*p.rotation))
-        for origin, p in sorted(m.frames.items())
+        for origin, p in sorted(frames.items())
     )
-    landmarks = tuple(
-        (_FUSED_FLOATS.pack(*f.position, f.sigma), tuple((s.origin, s.seq) for s in f.sources))
-        for f in m.landmarks
-    )
-    return (m.consensus_origin, m.map_hash, frames, landmarks)
+    landmark_rows = tuple((_FUSED_FLOATS.pack(x, y, z, sigma), sources) for x, y, z, sigma, sources in landmarks)
+    return (consensus_origin, map_hash, frame_rows, landmark_rows)
+
+
+def _map_body(m: GlobalMap) -> tuple[Any, ...]:
+    return map_body(m.consensus_origin, m.map_hash, m.frames,
+                    ((*f.position, f.sigma, tuple((s.origin, s.seq) for s in f.sources)) for f in m.landmarks))
 
 
 def _image_body(m: LandmarkImage) -> tuple[Any, ...]:

@@ -8,21 +8,23 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from protocol.auth import MAC_BYTES, SwarmKeyError, sign
-from protocol.codec import MAX_BYTES, decode, decode_envelope, encode, to_jsonable
+from protocol.codec import MAX_BYTES, decode, decode_envelope, encode, encode_map, to_jsonable
 from protocol.errors import ProtocolError, Reason
 from protocol.keys import MAX_SEQ, alive_key, landmark_key, status_key, sync_key
 from protocol.models import (
     KIND_OF,
     MAX_ORIGINS,
+    MAX_SOURCES_PER_LANDMARK,
     PROTOCOL_VERSION,
     Digest,
+    GlobalMap,
     LandmarkImage,
     Message,
     MessageKind,
     SeqRange,
     SyncRequest,
 )
-from protocol_strategies import example_descriptor, example_messages, messages
+from protocol_strategies import example_descriptor, example_messages, global_maps, messages
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -35,6 +37,29 @@ def test_every_valid_message_round_trips(message: Message) -> None:
     data = encode(message, KEY, swarm=SWARM)
     assert decode(data, KEY, swarm=SWARM) == message
     assert encode(decode(data, KEY, swarm=SWARM), KEY, swarm=SWARM) == data
+
+
+@given(global_maps)
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_a_map_sealed_from_rows_is_the_same_bytes_as_from_its_model(snapshot: GlobalMap) -> None:
+    rows = [(*f.position, f.sigma, tuple((s.origin, s.seq) for s in f.sources)) for f in snapshot.landmarks]
+    assert encode_map(snapshot.agent, snapshot.consensus_origin, snapshot.map_hash, snapshot.frames, rows,
+                      KEY, swarm=SWARM) == encode(snapshot, KEY, swarm=SWARM)
+
+
+@pytest.mark.parametrize("row", [
+    (float("nan"), 0.0, 0.0, 1.0, (("d01", 0),)),
+    (0.0, float("inf"), 0.0, 1.0, (("d01", 0),)),
+    (0.0, 0.0, 2e6, 1.0, (("d01", 0),)),
+    (0.0, 0.0, 0.0, -1.0, (("d01", 0),)),
+    (0.0, 0.0, 0.0, 1.0, ()),
+    (0.0, 0.0, 0.0, 1.0, tuple(("d01", seq) for seq in range(MAX_SOURCES_PER_LANDMARK + 1))),
+])
+def test_a_map_row_the_model_would_refuse_is_refused(row: tuple[object, ...]) -> None:
+    with pytest.raises(ValueError, match="out of range"):
+        encode_map("d01", "d01", "ab", {}, [row], KEY, swarm=SWARM)  # type: ignore[list-item]
+    with pytest.raises(ValueError):
+        encode_map("d01", "not an id!", "ab", {}, [], KEY, swarm=SWARM)
 
 
 def test_descriptor_size_budget() -> None:

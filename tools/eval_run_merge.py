@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         builder = GlobalMapBuilder(params, searcher=args.agent)
         builder.add(landmarks)
         builder.add_hints(hints)
-        score = accuracy(plans, snapshot(args.agent, builder.build(), sigmas, False), truths)
+        score = accuracy(plans, snapshot(args.agent, builder.build(), sigmas, False).model(args.agent), truths)
         print(f"  max_false_alarms {value:g}: aligned {score['aligned_origins']}/{score['origins']}, "
               f"max yaw {score['max_yaw_error_deg']:.2f} deg, max translation {score['max_translation_error_m']:.1f} m, "
               f"wrong frames {score['wrong_frames']}, fused RMS {score['fused_rms_m']:.2f} m")

@@ -32,6 +32,7 @@ from drone_agent.mapping.frame_graph import OriginFrame
 from drone_agent.mapping.hints import PairHint
 from drone_agent.runtime.logging_setup import configure_logging
 from protocol import codec, models
+from protocol.wire import FusedRow
 
 log = logging.getLogger(__name__)
 
@@ -87,8 +88,25 @@ def to_map_landmark(row: LandmarkRow) -> MapLandmark | None:
     return MapLandmark(origin, seq, np.array(position, dtype=np.float64), np.frombuffer(histogram, dtype=np.uint8))
 
 
-def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
-             full_rotation: bool) -> models.GlobalMap:
+@dataclass(frozen=True)
+class Snapshot:
+    """The part of a built map in the agent's connected component, in its consensus frame, as rows."""
+
+    consensus_origin: str
+    map_hash: str
+    frames: dict[str, models.FramePose]
+    landmarks: list[FusedRow]
+
+    def model(self, agent: str) -> models.GlobalMap:
+        """The snapshot as the protocol's message (for tools and tests: the worker seals the rows)."""
+        fused = tuple(models.FusedLandmark(position=(x, y, z), sigma=sigma,
+                                           sources=tuple(models.LandmarkRef(origin=o, seq=q) for o, q in sources))
+                      for x, y, z, sigma, sources in self.landmarks)
+        return models.GlobalMap(agent=agent, consensus_origin=self.consensus_origin, map_hash=self.map_hash,
+                                frames=self.frames, landmarks=fused)
+
+
+def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float], full_rotation: bool) -> Snapshot:
     """The part of the map in `agent`'s connected component, in its consensus frame.
 
     A fused landmark's sigma is its sources' smallest sigma over sqrt(n): averaging n independent
@@ -105,17 +123,13 @@ def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
         rotation = tuple(float(v) for v in transform.rotation.reshape(-1)) if full_rotation else None
         frames[origin] = models.FramePose(x=x, y=y, z=z, yaw=math.remainder(transform.yaw, math.tau),
                                           rotation=rotation)  # type: ignore[arg-type]
-    fused = tuple(
-        models.FusedLandmark(
-            position=tuple(float(v) for v in lm.position),  # type: ignore[arg-type]
-            sigma=min(sigmas.get(source, 0.0) for source in lm.sources) / math.sqrt(len(lm.sources)),
-            sources=tuple(models.LandmarkRef(origin=o, seq=s) for o, s in lm.sources),
-        )
-        for lm in built.landmarks
-        if lm.frame == root
-    )
-    return models.GlobalMap(agent=agent, consensus_origin=root, map_hash=built.digest, frames=frames,
-                            landmarks=fused)
+    fused: list[FusedRow] = []
+    for lm in built.landmarks:
+        if lm.frame == root:
+            x, y, z = lm.position.tolist()
+            sigma = min(sigmas.get(source, 0.0) for source in lm.sources) / math.sqrt(len(lm.sources))
+            fused.append((x, y, z, sigma, tuple(lm.sources)))
+    return Snapshot(root, built.digest, frames, fused)
 
 
 class MapBuilding:
@@ -153,9 +167,10 @@ class MapBuilding:
                          len(wire.landmarks), self._seal(wire), self._held, time.perf_counter() - started,
                          time.process_time() - started_cpu, findings)
 
-    def _seal(self, wire: models.GlobalMap) -> bytes | None:
+    def _seal(self, wire: Snapshot) -> bytes | None:
         try:
-            return codec.encode(wire, self.setup.key, swarm=self.setup.swarm)
+            return codec.encode_map(self.setup.agent, wire.consensus_origin, wire.map_hash, wire.frames,
+                                    wire.landmarks, self.setup.key, swarm=self.setup.swarm)
         except ValueError as error:  # over the map cap: the map is still built, only not served
             if not self._too_large_logged:
                 self._too_large_logged = True
