@@ -72,8 +72,10 @@ def test_a_group_the_state_refuses_is_published_by_nobody_and_its_seqs_are_reuse
         with StateStore(tmp_path / "state", "d001", "itest") as reopened:
             agent._store = reopened
             frame = np.full((48, 64, 3), 120, np.uint8)
-            later = await agent._commit_own(landmark_asked(2), frame)
-            assert core.held_keys() == {("d001", 0)}
+            later, same_frame = await asyncio.gather(agent._commit_own(landmark_asked(2), frame),
+                                                     agent._commit_own(landmark_asked(3), frame))
+            assert core.held_keys() == {("d001", 0), ("d001", 1)}
+            assert reopened.own_image(1) == reopened.own_image(0)  # one frame, one JPEG for both
             return results, later, reopened.own_image(0)
 
     results, later, jpeg = asyncio.run(refused_then_fine())

@@ -272,6 +272,8 @@ class Agent:
             await self._wait_for_pose(last_t, wait_s)
         for observation in self.pipeline.finish(self.poses.at):
             await self._publish_beside(observation)
+        # Nothing of the flight is left to keep the CPU for: the map catches up at its full share.
+        self.map.build_share = 1.0
         health = self.camera.health
         log.info("camera source ended: %s after %d frames (%d dropped, %d unreadable); %d landmarks, "
                  "skipped %s; the frame loop waited %s", health.state, health.frames, health.dropped,
@@ -401,9 +403,12 @@ class Agent:
         next_seq = store.allocate_seq()
         outcomes: list[tuple[OwnRecord, bytes] | Exception] = []
         rows: list[tuple[int, bytes, bytes | None]] = []
+        jpegs: dict[int, bytes | None] = {}  # by id(frame): the landmarks of one frame share its JPEG
         for record_at, frame in asked:
             try:
-                jpeg = None if frame is None else self._jpeg(frame)
+                if frame is not None and id(frame) not in jpegs:  # `asked` keeps every frame alive
+                    jpegs[id(frame)] = self._jpeg(frame)
+                jpeg = None if frame is None else jpegs[id(frame)]
                 record = record_at(next_seq + len(rows))
                 blob = self._encode(record)
             except Exception as exc:  # noqa: BLE001 - this record's fault, not its group's

@@ -113,7 +113,8 @@ class MapService:
         """Rebuild whenever something new arrived, until `stop`; `key` seals the served snapshots.
 
         Between builds it waits `min_interval_s`, or longer so that building takes at most
-        `build_share` of a core: the map never starves the camera, MAVLink or gossip. The share is
+        `build_share` of a core: the map never starves the camera, MAVLink or gossip (the agent
+        lifts the share once its camera has ended). The share is
         of CPU time, not wall time: on a crowded machine a build waits for the CPU, and pausing in
         proportion to that wait slowed 50 agents' convergence to minutes.
         """
