@@ -1,7 +1,10 @@
 """swarm-sim end to end: real agent processes over the simulated world, judged by the report they produce."""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import socket
 import sqlite3
 import subprocess
@@ -14,7 +17,8 @@ import pytest
 
 from drone_agent.runtime.map_service import MAX_FALSE_ALARMS
 from tools import bench_map_rebuilds, eval_run_merge
-from tools.swarm_sim.cli import plan_run
+from protocol.models import Alignment, Status
+from tools.swarm_sim.cli import UP_WINDOW_S, Progress, plan_run, progress_line
 from tools.swarm_sim.runfile import RunFile
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
 
@@ -31,10 +35,28 @@ def run_sim(tmp_path: Path, scenario: str, *args: str, timeout_s: float = 600) -
     scenario_file = tmp_path / "scenario.toml"
     scenario_file.write_text(scenario)
     out = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-m", "tools.swarm_sim", "--scenario", str(scenario_file),
-                           "--out", str(out), *args], capture_output=True, text=True, timeout=timeout_s)
+    sim = subprocess.Popen([sys.executable, "-m", "tools.swarm_sim", "--scenario", str(scenario_file),
+                            "--out", str(out), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True, start_new_session=True)
+    try:
+        output, _ = sim.communicate(timeout=timeout_s)
+    finally:  # a test that fails or times out must not leave the simulator's drones flying
+        stop_group(sim)
     report = json.loads((out / "report.json").read_text()) if (out / "report.json").exists() else {}
-    return done.returncode, report, done.stdout + done.stderr
+    return sim.returncode, report, output
+
+
+def stop_group(sim: subprocess.Popen[str]) -> None:
+    """SIGTERM the simulator (it stops its drones), then SIGKILL whatever of its group is left."""
+    if sim.poll() is None:
+        sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            pass
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(sim.pid, signal.SIGKILL)
+    sim.wait()
 
 
 def truth_seqs(run_dir: Path, name: str) -> list[int]:
@@ -72,6 +94,24 @@ def assert_nothing_lost(report: dict[str, Any], run_dir: Path) -> None:
         assert len(set(logged)) == len(logged) and set(logged) <= set(seqs), f"{name} reused a seq: {logged}"
 
 
+def status(agent: str, own: int, peers: int, map_hash: str = "ab") -> Status:
+    return Status(agent=agent, uptime_s=1.0, own_landmarks=own, peer_landmarks=peers, fused_landmarks=0,
+                  peers_seen=(), alignment=Alignment.ALONE, consensus_origin=None, aligned_origins=(), traffic={},
+                  rejected={}, sources={}, map_hash=map_hash, position=None)
+
+
+def test_a_poll_that_misses_an_agent_keeps_its_landmarks_and_judges_no_convergence() -> None:
+    progress, honest = Progress(), {"d000", "d001"}
+    assert not progress.update(10.0, {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5, "cd")}, honest)
+    assert (progress.total, progress.last_landmark_at) == (8, 10.0)
+    assert not progress.update(20.0, {"d000": status("d000", 5, 3)}, honest)  # d001 late: nothing new
+    assert (progress.total, progress.last_landmark_at) == (8, 10.0)
+    assert set(progress.up(20.0)) == {"d000", "d001"} and set(progress.up(10.0 + UP_WINDOW_S + 1)) == {"d000"}
+    both = {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5)}
+    assert progress.update(30.0, both, honest) and progress.converged_at == 30.0
+    assert progress_line(30.0, progress.up(30.0), honest, progress.total).startswith("t=   30s  agents up 2/2")
+
+
 def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
     assert load_scenario(None).agents == 50
     bad = tmp_path / "bad.toml"
@@ -85,15 +125,15 @@ def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
         load_scenario(partition)
 
 
-def test_a_drone_takes_off_when_its_process_is_up_and_keeps_that_time_across_restarts(tmp_path: Path) -> None:
+def test_the_swarm_takes_off_once_released_and_a_restart_resumes_that_flight(tmp_path: Path) -> None:
     run = plan_run(load_scenario(None, agents=2, duration_s=30.0), tmp_path / "run")
-    names = set(run.nodes)
-    assert run.flights_end(names) is None  # nobody is up yet: the flights cannot have ended
-    first = run.take_off("d000")
-    assert run.flights_end(names) is None
-    assert RunFile.load(run.directory).take_off("d000") == first  # a restarted process resumes its flight
-    second = run.take_off("d001")
-    assert second >= first and run.flights_end(names) == second + 30.0
+    assert run.flights_end() is None and not run.is_up("d000")  # nobody has taken off yet
+    run.mark_up("d000")
+    assert run.is_up("d000") and not run.is_up("d001") and run.flights_end() is None
+    takeoff = run.release_takeoff(1000.0)
+    assert run.release_takeoff(2000.0) == takeoff == 1000.0  # the first release holds
+    assert RunFile.load(run.directory).takeoff_time() == 1000.0  # a restarted process resumes its flight
+    assert run.flights_end() == 1030.0
 
 
 def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Path) -> None:
@@ -140,6 +180,7 @@ def test_sigterm_stops_the_run_and_every_drone_it_started(tmp_path: Path) -> Non
     assert drone_pids(out.resolve()) == set()
 
 
+@pytest.mark.timeout(600)  # four-minute flights, then the boot, the catch-up and the offline replays
 def test_five_agents_converge_on_an_accurate_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Four-minute flights: the 2-minute default aligned 5 of 5 within 1 deg on a quiet machine (0.59 deg),
     but 1.41 deg with the machine busy (frames skipped, fewer landmarks); four minutes hold under load."""

@@ -1,7 +1,7 @@
 """`swarm-sim`: N drones as N agent processes over a simulated world, judged against the ground truth.
 
 The simulator plans the run (world, routes, keys, ports), starts the drone processes staggered,
-injects the scenario's faults, and otherwise only watches: it reads the agents' status and maps
+releases their takeoff once all are up, injects the scenario's faults, and otherwise only watches: it reads the agents' status and maps
 through Zenoh like an operator. It ends when every agent holds every landmark and reports the same
 map hash, or at the timeout, then writes report.json and map.png into --out and prints a summary.
 Exit status: 0 converged, 1 did not converge, 2 bad arguments.
@@ -34,6 +34,11 @@ from tools.swarm_sim.world import world_info_for, write_world
 
 SWARM = "sim"
 POLL_S = 2.0
+UP_WINDOW_S = 15.0  # an agent heard this recently counts as up
+# The swarm takes off together once every drone's process is up (at most this long after the start):
+# fifty drones taking off as each came up stretched the flights over the minute their boots took.
+MAX_BOOT_WAIT_S = 120.0
+TAKEOFF_DELAY_S = 1.0
 SEEDS = 3  # mesh agents connect to the first few agents' endpoints; gossip scouting does the rest
 
 
@@ -116,16 +121,27 @@ def stop_drones(drones: list[DroneProcess], timeout_s: float = 20.0) -> None:
 
 
 class Progress:
-    """Tracks totals over time: when the last landmark appeared, when the swarm converged."""
+    """Tracks the swarm over polls: each agent's last status, when the last landmark appeared, when
+    the swarm converged.
+
+    A poll can miss a busy agent (its status queryable answers late): it keeps its last status, so
+    the landmark total never dips and comes back as "new" landmarks (that moved the last landmark
+    of a 50-drone run 45 s late), and it counts as up while heard within UP_WINDOW_S. Convergence is
+    judged on one poll that heard every agent.
+    """
 
     def __init__(self) -> None:
         self.total = 0
         self.last_landmark_at: float | None = None
         self.converged_at: float | None = None
+        self.latest: dict[str, models.Status] = {}
+        self._heard_at: dict[str, float] = {}
 
     def update(self, now: float, statuses: dict[str, models.Status], honest: set[str]) -> bool:
         mine = {n: s for n, s in statuses.items() if n in honest}
-        total = sum(s.own_landmarks for s in mine.values())
+        self.latest.update(mine)
+        self._heard_at.update(dict.fromkeys(mine, now))
+        total = sum(s.own_landmarks for s in self.latest.values())
         if total != self.total:
             self.total, self.last_landmark_at, self.converged_at = total, now, None
         hashes = {s.map_hash for s in mine.values()}
@@ -136,6 +152,10 @@ class Progress:
         if not converged:
             self.converged_at = None
         return converged
+
+    def up(self, now: float) -> dict[str, models.Status]:
+        """The last status of every agent heard within UP_WINDOW_S of `now`."""
+        return {n: s for n, s in self.latest.items() if now - self._heard_at[n] <= UP_WINDOW_S}
 
 
 def progress_line(elapsed: float, statuses: dict[str, models.Status], honest: set[str], total: int) -> str:
@@ -159,13 +179,14 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     drones = {name: DroneProcess(name, out, "tools.swarm_sim.flooder" if node.role == "flood" else
                                  "tools.swarm_sim.drone") for name, node in run.nodes.items()}
     honest = {n for n, node in run.nodes.items() if node.role == "honest"}
+    flyers = {n for n, node in run.nodes.items() if node.role != "flood"}  # the flooder has no hardware
     key = Path(run.nodes[drone_name(0)].key_file).read_bytes()
     started = time.monotonic()
     kills = sorted(scenario.faults.kill, key=lambda k: k.at_s)
     restarts: list[tuple[float, str]] = []
     tracks: dict[str, list[tuple[float, float, float]]] = {n: [] for n in honest}
     progress = Progress()
-    planned_end = max(node.start_at for node in run.nodes.values()) + scenario.duration_s
+    planned_end = max(node.start_at for node in run.nodes.values()) + MAX_BOOT_WAIT_S + scenario.duration_s
     statuses: dict[str, models.Status] = {}
     converged = False
     with ExitStack() as stack:
@@ -194,6 +215,11 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                 restarts.remove((due, name))
                 print(f"t={elapsed:5.0f}s  fault: restart {name}", flush=True)
                 drones[name].start()
+            if run.takeoff_time() is None:
+                up = sum(run.is_up(n) for n in flyers)
+                if up == len(flyers) or elapsed >= MAX_BOOT_WAIT_S:
+                    run.release_takeoff(time.time() + TAKEOFF_DELAY_S)
+                    print(f"t={elapsed:5.0f}s  take-off: {up}/{len(flyers)} drones up", flush=True)
             if cells is not None and partition is not None:
                 cut = partition.at_s <= elapsed < partition.heal_s
                 if cut == cells.relay.connected:
@@ -213,8 +239,8 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                 if name in tracks and status.position is not None:
                     tracks[name].append(status.position)
             converged = progress.update(elapsed, statuses, honest)
-            print(progress_line(elapsed, statuses, honest, progress.total), flush=True)
-            flights_end = run.flights_end(honest)
+            print(progress_line(elapsed, progress.up(elapsed), honest, progress.total), flush=True)
+            flights_end = run.flights_end()
             quiet = flights_end is not None and time.time() > flights_end and not kills and not restarts
             if quiet and converged:
                 break
@@ -234,7 +260,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                      peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest},
                      peak_pss_mb={n: d.peak_pss_mb for n, d in drones.items() if n in honest})
     records = {name: read_own_records(run.agent_dir(name) / "state" / STATE_FILE_NAME) for name in honest}
-    report = build_report(plans, {n: s for n, s in statuses.items() if n in honest}, snapshot, truths, facts, records)
+    report = build_report(plans, progress.latest, snapshot, truths, facts, records)
     report["scenario"] = scenario.model_dump()
     report["exit_codes"] = {n: d.exit_codes for n, d in drones.items()}
     (out / "report.json").write_text(json.dumps(report, indent=1, default=str))

@@ -15,14 +15,17 @@ os.environ.setdefault("MAVLINK20", "1")
 import asyncio  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
+import math  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import IO  # noqa: E402
 
 import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 from drone_agent.runtime.agent import Agent  # noqa: E402
 from drone_agent.runtime.camera_source import CameraSource  # noqa: E402
@@ -42,6 +45,7 @@ log = logging.getLogger("tools.swarm_sim.drone")
 # A live camera: frames come at the scenario's rate whether or not the agent keeps up. Fifty agents on
 # two cores lag in bursts (a catch-up, a map build); a few seconds of frames ride those out.
 CAMERA_BUFFER_FRAMES = 8
+TAKEOFF_POLL_S = 0.2  # how often a drone on the pad looks for the swarm's takeoff
 
 
 def agent_config(run: RunFile, name: str) -> AgentConfig:
@@ -64,11 +68,11 @@ def agent_config(run: RunFile, name: str) -> AgentConfig:
 class TruthLog:
     """Appends, for each own landmark, the world point the drone's camera really saw at its bin centre."""
 
-    def __init__(self, plan: DronePlan, camera: Camera, boot_time: float, out: IO[str]) -> None:
-        self.plan, self.camera, self.boot_time, self.out = plan, camera, boot_time, out
+    def __init__(self, plan: DronePlan, camera: Camera, hardware: Hardware, out: IO[str]) -> None:
+        self.plan, self.camera, self.hardware, self.out = plan, camera, hardware, out
 
     def __call__(self, descriptor: LandmarkDescriptor, observation: Observation) -> None:
-        north, east = self.plan.true_ground_point(observation.captured_at - self.boot_time, self.camera,
+        north, east = self.plan.true_ground_point(observation.captured_at - self.hardware.boot_time, self.camera,
                                                   observation.pixel)[:2]
         self.out.write(json.dumps({"seq": descriptor.seq, "north": float(north), "east": float(east)}) + "\n")
         self.out.flush()
@@ -82,39 +86,82 @@ def landed_after(frames: object, end_time: float) -> object:
         yield image, t
 
 
+class Hardware:
+    """The drone's simulated camera and autopilot, powered on at the swarm's takeoff.
+
+    The agent boots first (Zenoh, its state, its map worker) and waits like a drone on the pad: no
+    frames, no telemetry. A restarted drone finds the takeoff already released and resumes its flight.
+    """
+
+    def __init__(self, run: RunFile, plan: DronePlan, camera: Camera, mavlink_port: int) -> None:
+        self.run, self.plan, self.camera, self.mavlink_port = run, plan, camera, mavlink_port
+        self.stop = threading.Event()
+        self.boot_time = math.inf  # the takeoff, once released
+        self.sim_camera: SimCamera | None = None
+        self.autopilot: FakeAutopilot | None = None
+        self._powered = threading.Event()
+        self._thread = threading.Thread(target=self._power_on, name="takeoff", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _power_on(self) -> None:
+        while (takeoff := self.run.takeoff_time()) is None:
+            if self.stop.wait(TAKEOFF_POLL_S):
+                return
+        if self.stop.wait(max(0.0, takeoff - time.time())):  # released a moment ahead: the route starts at 0
+            return
+        scenario, plan = self.run.scenario, self.plan
+        rates = StreamRates(heartbeat=1.0, attitude=scenario.telemetry_hz, highres_imu=scenario.telemetry_hz,
+                            local_position_ned=scenario.telemetry_hz)
+        self.sim_camera = SimCamera(self.run.world, plan.route, self.camera, clock=time.time, boot_time=takeoff,
+                                    seed=plan.index)
+        self.autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{self.mavlink_port}", self.stop,
+                                       system_id=plan.index % 255 + 1, rates=rates, clock=time.time,
+                                       boot_time=takeoff, seed=plan.index, landing=takeoff + scenario.duration_s)
+        self.boot_time = takeoff
+        self.autopilot.start()
+        self._powered.set()
+
+    def frames(self, wanted: Callable[[], bool]) -> Iterator[tuple[np.ndarray, float]]:
+        """The camera's frames from takeoff until landing; none if stopped on the pad."""
+        while not self._powered.wait(TAKEOFF_POLL_S):
+            if self.stop.is_set():
+                return
+        assert self.sim_camera is not None
+        fps = self.run.scenario.fps
+        yield from landed_after(self.sim_camera.frames(fps, self.stop, wanted),
+                                self.boot_time + self.run.scenario.duration_s)
+
+    def power_off(self) -> None:
+        self.stop.set()
+        self._thread.join(timeout=5.0)
+        if self.autopilot is not None:
+            self.autopilot.join(timeout=5.0)
+        if self.sim_camera is not None:
+            log.info("sim camera skipped %d frames the agent's full buffer could not take", self.sim_camera.skipped)
+
+
 async def fly(run: RunFile, name: str) -> None:
-    """Run the agent and its simulated hardware until SIGTERM."""
+    """Run the agent until SIGTERM; its simulated hardware from the swarm's takeoff on."""
     scenario = run.scenario
     plan = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)[run.nodes[name].index]
-    node = run.nodes[name]
-    boot_time = run.take_off(name)
     camera = Camera.from_hfov(scenario.width, scenario.height, scenario.hfov_deg)
-    hardware_stop = threading.Event()
-    rates = StreamRates(heartbeat=1.0, attitude=scenario.telemetry_hz, highres_imu=scenario.telemetry_hz,
-                        local_position_ned=scenario.telemetry_hz)
-    end_time = boot_time + scenario.duration_s
-    autopilot = FakeAutopilot(plan.model, f"udpout:127.0.0.1:{node.mavlink_port}", hardware_stop,
-                              system_id=plan.index % 255 + 1, rates=rates, clock=time.time,
-                              boot_time=boot_time, seed=plan.index, landing=end_time)
-    sim_camera = SimCamera(run.world, plan.route, camera, clock=time.time, boot_time=boot_time,
-                           seed=plan.index)
+    hardware = Hardware(run, plan, camera, run.nodes[name].mavlink_port)
     source = CameraSource("sim", live=True, fps=scenario.fps, buffer=CAMERA_BUFFER_FRAMES,
-                          reader=lambda: landed_after(sim_camera.frames(scenario.fps, hardware_stop, source.has_room),
-                                                      end_time))
+                          reader=lambda: hardware.frames(source.has_room))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(signum, stop.set)
     with (run.agent_dir(name) / "truth.jsonl").open("a") as truth:
-        agent = Agent(agent_config(run, name), camera=source,
-                      on_own_landmark=TruthLog(plan, camera, boot_time, truth))
-        autopilot.start()
+        agent = Agent(agent_config(run, name), camera=source, on_own_landmark=TruthLog(plan, camera, hardware, truth))
+        hardware.start()
+        run.mark_up(name)
         try:
             await agent.run(stop)
         finally:
-            hardware_stop.set()
-            autopilot.join(timeout=5.0)
-            log.info("sim camera skipped %d frames the agent's full buffer could not take", sim_camera.skipped)
+            hardware.power_off()
 
 
 def main(argv: list[str] | None = None) -> int:

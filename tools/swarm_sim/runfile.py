@@ -1,13 +1,12 @@
 """The run file: everything a drone process needs to know about a run, written once by the simulator.
 
 Ports, keys, start times and the network layout live here, so a killed drone restarts with exactly
-what it had (same state dir, same route clock), and nothing but this file (and each drone's takeoff
-time, written beside its state) crosses process boundaries.
+what it had (same state dir, same route clock), and nothing but this file, each drone's "up" mark
+and the swarm's takeoff time crosses process boundaries.
 """
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict
@@ -15,7 +14,8 @@ from pydantic import BaseModel, ConfigDict
 from tools.swarm_sim.scenario import Scenario
 
 RUN_FILE = "run.json"
-TAKEOFF_FILE = "takeoff"
+TAKEOFF_FILE = "takeoff"  # in the run directory: the swarm's takeoff time
+UP_FILE = "up"  # in a drone's directory: its process is up
 
 
 class Node(BaseModel):
@@ -50,33 +50,37 @@ class RunFile(BaseModel):
     def agent_dir(self, name: str) -> Path:
         return self.directory / "agents" / name
 
-    def take_off(self, name: str) -> float:
-        """The drone's takeoff time (its hardware's boot): now on its process's first start, the same
-        time on a restart, which resumes the flight under way.
+    def mark_up(self, name: str) -> None:
+        """The drone's process is up (idempotent): the swarm takes off once every drone is."""
+        (self.agent_dir(name) / UP_FILE).touch()
 
-        Fifty processes starting on two cores take up to half a minute to import and open Zenoh; a
-        flight clocked from the planned start flew that part with nobody filming.
-        """
-        known = self.takeoff_time(name)
+    def is_up(self, name: str) -> bool:
+        return (self.agent_dir(name) / UP_FILE).exists()
+
+    def release_takeoff(self, at: float) -> float:
+        """The swarm takes off at `at` (clock time), unless an earlier release holds; returns the time."""
+        known = self.takeoff_time()
         if known is not None:
             return known
-        now = time.time()
-        (self.agent_dir(name) / TAKEOFF_FILE).write_text(repr(now))
-        return now
+        (self.directory / TAKEOFF_FILE).write_text(repr(at))
+        return at
 
-    def takeoff_time(self, name: str) -> float | None:
-        """When the drone took off, or None before its process first came up."""
+    def takeoff_time(self) -> float | None:
+        """When the swarm took off (every drone's hardware boot), or None before the release.
+
+        Fifty processes starting on two cores take over a minute to import and open Zenoh; drones
+        taking off as each came up flew the last one's boot with the first ones' cameras, and their
+        flights ended over a minute apart. A drone restarted later resumes the flight under way.
+        """
         try:
-            return float((self.agent_dir(name) / TAKEOFF_FILE).read_text())
+            return float((self.directory / TAKEOFF_FILE).read_text())
         except (FileNotFoundError, ValueError):
             return None
 
-    def flights_end(self, names: set[str]) -> float | None:
-        """When the last of these drones lands, or None while one of them has not taken off."""
-        takeoffs = [self.takeoff_time(name) for name in names]
-        if any(t is None for t in takeoffs):
-            return None
-        return max(t for t in takeoffs if t is not None) + self.scenario.duration_s
+    def flights_end(self) -> float | None:
+        """When the drones land, or None before the swarm took off."""
+        takeoff = self.takeoff_time()
+        return None if takeoff is None else takeoff + self.scenario.duration_s
 
     def save(self) -> Path:
         path = self.directory / RUN_FILE
