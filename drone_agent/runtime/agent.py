@@ -53,8 +53,8 @@ OwnRecord = models.LandmarkDescriptor | models.PairHint
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
 LIVE_POSE_WAIT_S = 0.5
-# Own landmarks committing at once; then the frame loop waits. Each holds its frame until its JPEG is
-# made (the landmarks of one frame share it): 16 is at most ~15 MB at 640x480. At 8, the bursts of a
+# Own landmarks committing at once; then the frame loop waits. Each holds its frame until committed
+# (the landmarks of one frame share it): 16 is at most ~15 MB at 640x480. At 8, the bursts of a
 # frame that ends several drops kept 50 crowded drones' frame loops waiting half of every flight.
 MAX_OWN_COMMITS = 16
 MAX_FRAMES_IN_DETECTION = 4  # frames handed to the perception thread and not yet placed

@@ -3,8 +3,7 @@
 Durability: WAL with ``synchronous=FULL``, so every commit is fsynced before it returns. An own
 landmark is published only after ``add_own`` returns; with NORMAL a power cut could roll back
 landmarks peers already hold, and the restarted agent would reuse their seqs for new landmarks.
-Own records waiting together commit together (``add_own_many``: one fsync): 50 agents on one disk
-fsyncing each landmark in turn kept their cameras waiting for most of a flight.
+Own records waiting together commit together (``add_own_many``: one transaction, one fsync).
 
 Threads: one ``StateStore`` serialises its calls with a lock and may be used from any thread.
 The asyncio agent must not block its loop on an fsync: call it with ``await asyncio.to_thread(...)``

@@ -5,8 +5,9 @@ landmarks and digests, the liveliness token and subscriber, and the queryables t
 it puts, and gets with callbacks: a get holds no thread while it waits (queries that held the
 loop's worker threads kept 50 agents' state commits and catch-ups waiting for one another), and
 replies still reach this process's own queryables. Zenoh callbacks only append to a bounded deque
-and wake the loop once per batch. Payloads stay opaque bytes: an injected `decode(key, payload)` judges them, and what it
-rejects is counted per reason and per peer and logged at most once per peer per minute, never raised.
+and wake the loop once per batch. Payloads stay opaque bytes: an injected `decode(key, payload)`
+judges them, and what it rejects is counted per reason and per peer and logged at most once per
+peer per minute, never raised.
 """
 from __future__ import annotations
 
