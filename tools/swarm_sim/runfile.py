@@ -25,7 +25,7 @@ class Node(BaseModel):
 
     index: int
     key_file: str
-    start_at: float  # when the simulator starts the process (the flight begins once it is up)
+    start_at: float  # when the simulator starts the process (the flights begin once every drone is up)
     mavlink_port: int
     zenoh_mode: str
     listen: list[str]
