@@ -114,9 +114,9 @@ class MapService:
 
         Between builds it waits `min_interval_s`, or longer so that building takes at most
         `build_share` of a core: the map never starves the camera, MAVLink or gossip (the agent
-        lifts the share once its camera has ended). The share is
-        of CPU time, not wall time: on a crowded machine a build waits for the CPU, and pausing in
-        proportion to that wait slowed 50 agents' convergence to minutes.
+        lifts the share once its camera has ended). The share is of CPU time, not wall time: on a
+        crowded machine a build waits for the CPU, and pausing in proportion to that wait slowed
+        50 agents' convergence to minutes.
         """
         self.worker = MapWorker(Setup(self.agent, self.swarm, key, self.params))
         try:
