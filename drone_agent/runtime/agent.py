@@ -272,6 +272,9 @@ class Agent:
             await self._wait_for_pose(last_t, wait_s)
         for observation in self.pipeline.finish(self.poses.at):
             await self._publish_beside(observation)
+        # The stream's summary counts every landmark it made: those still committing first (up to
+        # MAX_OWN_COMMITS of them; a replay's status read at this line missed 13 of 133).
+        await asyncio.gather(*self._commits, return_exceptions=True)
         # Nothing of the flight is left to keep the CPU for: the map catches up at its full share.
         self.map.build_share = 1.0
         health = self.camera.health
