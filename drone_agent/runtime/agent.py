@@ -20,7 +20,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-import cv2
 import numpy as np
 
 from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
@@ -36,6 +35,7 @@ from drone_agent.runtime.gossip_driver import GossipDriver
 from drone_agent.runtime.landmarks import LandmarkPipeline, Observation
 from drone_agent.runtime.map_service import MAP_SCHEME, MapResult, MapService, mapping_params
 from drone_agent.runtime.mavlink_source import LinkState, MavlinkSource
+from drone_agent.runtime.own_records import OwnRecordCommits
 from drone_agent.runtime.pose_feed import PoseFeed
 from drone_agent.runtime.sdnotify import Notifier, keep_watchdog
 from drone_agent.runtime.state import HeldLandmark, StateStore
@@ -48,7 +48,6 @@ from protocol.keys import KeyKind, image_key, landmark_key, map_key, parse_key, 
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-OwnRecord = models.LandmarkDescriptor | models.PairHint
 
 PEER_FLUSH_S = 0.25
 REPLAY_POSE_WAIT_S = 30.0
@@ -71,12 +70,6 @@ class FrameSource(Protocol):
     def stop(self) -> None: ...
 
     def frames(self) -> AsyncIterator[Frame]: ...
-
-
-def _fail(future: asyncio.Future[Any], exc: BaseException) -> None:
-    """Hand `exc` to whoever awaits `future`, unless it has stopped waiting."""
-    if not future.done():
-        future.set_exception(exc)
 
 
 def make_estimator(kind: str) -> PoseEstimator:
@@ -132,18 +125,13 @@ class Agent:
         self._mavlink: MavlinkSource | None = None
         self._pending_peers: list[HeldLandmark] = []
         self._commits: set[asyncio.Task[None]] = set()  # own landmarks and hints being committed
-        # Landmarks and hints share one seq space: one committer task numbers and commits them in groups.
-        self._own_waiting: list[tuple[Callable[[int], OwnRecord], np.ndarray | None, asyncio.Future[OwnRecord]]] = []
-        self._own_committer: asyncio.Task[None] | None = None
+        self._own: OwnRecordCommits | None = None  # landmarks and hints share one seq space
         self._pose_waiter: tuple[float, asyncio.Future[None]] | None = None  # (frame time, woken once covered)
         self.frame_waits: Counter[str] = Counter()  # seconds the frame loop waited, by what it waited for
         self.seconds_to_durable = 0.0  # summed over own landmarks, from kept to committed
-        self.own_groups = 0  # own-record commits (each a group of records, one fsync)
         self._started_at = 0.0
-        # RDE, in order, off the loop that routes everything else; own records' JPEGs and commits, in
-        # order, in one trip each (every hop between threads costs a crowded machine its share of a second).
+        # RDE, in order, off the loop that routes everything else.
         self._perception = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
-        self._state_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="state")
 
     # --- the run ------------------------------------------------------------------------------
 
@@ -160,6 +148,7 @@ class Agent:
             driver = GossipDriver(core, self.swarm, self._encode, self._peer_landmark,
                                   query_timeout=self.config.gossip.fetch_timeout_s)
             self._driver = driver
+            self._own = OwnRecordCommits(store, self._encode, driver.add_local, self.config.camera.jpeg_quality)
             self._restore(store, core)
             with ZenohLink(zenoh_config, self.swarm, self.id, self._decode, driver) as link:
                 self._link = link
@@ -204,7 +193,8 @@ class Agent:
             results = await asyncio.gather(*tasks, return_exceptions=True)
             await asyncio.gather(*self._commits, return_exceptions=True)  # commits in flight finish
             self._perception.shutdown(wait=False, cancel_futures=True)
-            self._state_thread.shutdown(wait=True)
+            if self._own is not None:
+                self._own.close()
             for task, result in zip(tasks, results):
                 if isinstance(result, Exception):
                     log.error("task %s failed: %r", task.get_name(), result)
@@ -284,7 +274,8 @@ class Agent:
                  ", ".join(f"{s:.1f} s for {what}" for what, s in self.frame_waits.most_common()) or "never")
         if self.own_landmarks:
             log.info("own landmarks: %d in %d commits, %.2f s from kept to durable on average",
-                     self.own_landmarks, self.own_groups, self.seconds_to_durable / self.own_landmarks)
+                     self.own_landmarks, self._own.groups if self._own is not None else 0,
+                     self.seconds_to_durable / self.own_landmarks)
         if self.exit_when_replayed:
             await self._settle()
             stop.set()
@@ -345,8 +336,9 @@ class Agent:
     async def _publish_own(self, observation: Observation) -> None:
         """Number, encode and commit the landmark with its JPEG, then publish it: state first, so
         nothing is lost. Landmarks take seqs in the order they were observed."""
+        assert self._own is not None
         asked = time.monotonic()
-        descriptor = await self._commit_own(lambda seq: models.LandmarkDescriptor(
+        descriptor = await self._own.commit(lambda seq: models.LandmarkDescriptor(
             origin=self.id, seq=seq, captured_at=max(0.0, observation.captured_at),
             position=observation.position, sigma=observation.sigma, scheme=MAP_SCHEME,
             histogram=observation.histogram.tobytes(), density=observation.density, has_image=True,
@@ -360,82 +352,15 @@ class Agent:
         log.info("landmark origin=%s seq=%d at=(%.1f, %.1f) sigma=%.1f", self.id, descriptor.seq,
                  observation.position[0], observation.position[1], observation.sigma)
 
-    async def _commit_own(self, record_at: Callable[[int], OwnRecord], frame: np.ndarray | None) -> OwnRecord:
-        """The next own seq's record (with the JPEG of `frame`, if any) committed to state, then published.
-
-        Records asked for while a group is being committed wait for the next group and share its
-        one trip to the state thread and its one fsync, taking seqs in the order they were asked for."""
-        future: asyncio.Future[OwnRecord] = asyncio.get_running_loop().create_future()
-        self._own_waiting.append((record_at, frame, future))
-        if self._own_committer is None or self._own_committer.done():
-            self._own_committer = asyncio.get_running_loop().create_task(self._commit_waiting_own())
-        return await future
-
-    async def _commit_waiting_own(self) -> None:
-        """Commit the waiting own records in groups until none is left; each is published once durable."""
-        driver = self._driver
-        assert driver is not None
-        loop = asyncio.get_running_loop()
-        while self._own_waiting:
-            waiting, self._own_waiting = self._own_waiting, []
-            try:
-                outcomes = await loop.run_in_executor(self._state_thread, self._store_own,
-                                                      [(record_at, frame) for record_at, frame, _ in waiting])
-            except Exception as exc:  # noqa: BLE001 - every caller hears why its record is not durable
-                for _, _, future in waiting:
-                    _fail(future, exc)
-                continue
-            self.own_groups += 1
-            for (_, _, future), outcome in zip(waiting, outcomes):
-                if isinstance(outcome, Exception):
-                    _fail(future, outcome)
-                    continue
-                record, blob = outcome
-                driver.add_local(record.seq, blob)
-                if not future.done():
-                    future.set_result(record)
-
-    def _store_own(self, asked: list[tuple[Callable[[int], OwnRecord], np.ndarray | None]]
-                   ) -> list[tuple[OwnRecord, bytes] | Exception]:
-        """In the state thread: each record's JPEG, seq and encoding, then all of them in one commit.
-
-        A record that cannot be built is its caller's error and takes no seq; if the commit fails,
-        it raises and none of them is durable."""
-        store = self._store
-        assert store is not None
-        next_seq = store.allocate_seq()
-        outcomes: list[tuple[OwnRecord, bytes] | Exception] = []
-        rows: list[tuple[int, bytes, bytes | None]] = []
-        jpegs: dict[int, bytes | None] = {}  # by id(frame): the landmarks of one frame share its JPEG
-        for record_at, frame in asked:
-            try:
-                if frame is not None and id(frame) not in jpegs:  # `asked` keeps every frame alive
-                    jpegs[id(frame)] = self._jpeg(frame)
-                jpeg = None if frame is None else jpegs[id(frame)]
-                record = record_at(next_seq + len(rows))
-                blob = self._encode(record)
-            except Exception as exc:  # noqa: BLE001 - this record's fault, not its group's
-                outcomes.append(exc)
-                continue
-            rows.append((record.seq, blob, jpeg))
-            outcomes.append((record, blob))
-        store.add_own_many(rows)
-        return outcomes
-
-    def _jpeg(self, frame: np.ndarray) -> bytes | None:
-        """The frame as a JPEG at the configured quality; None if OpenCV cannot encode it."""
-        ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.jpeg_quality])
-        return jpeg.tobytes() if ok else None
-
     def _hint_found(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
         """The map's own search found an alignment worth telling: publish it (off this callback)."""
         self._beside(self._publish_hint(pair, matches))
 
     async def _publish_hint(self, pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
         """Number, commit and publish a pair hint like a landmark; the map takes it back as any peer's."""
-        if self._store is None or self._driver is None:
+        if self._own is None:
             return
-        hint = await self._commit_own(
+        hint = await self._own.commit(
             lambda seq: models.PairHint(origin=self.id, seq=seq, a=pair[0], b=pair[1], matches=matches), None)
         assert isinstance(hint, models.PairHint)
         self.map.add_hint(hint)

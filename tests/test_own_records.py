@@ -10,25 +10,16 @@ import numpy as np
 
 from agent_harness import write_key
 from drone_agent.gossip import GossipCore
-from drone_agent.runtime.agent import Agent
-from drone_agent.runtime.config import AgentConfig
-from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.runtime.own_records import OwnRecordCommits
 from drone_agent.runtime.state import StateStore
 from protocol import codec, models
 from protocol_strategies import example_descriptor
 
 
-def agent_on_state(tmp_path: Path, store: StateStore) -> tuple[Agent, GossipCore]:
-    key_file = tmp_path / "swarm.key"
-    key = write_key(key_file)
-    config = AgentConfig.model_validate({"agent": {"id": "d001", "swarm": "itest", "key_file": str(key_file),
-                                                   "state_dir": str(tmp_path / "state")}})
-    agent = Agent(config)
-    agent._key = key
-    core = GossipCore("d001", random.Random(1), 0.0)
-    agent._store = store
-    agent._driver = GossipDriver(core, "itest", agent._encode, lambda received: None)
-    return agent, core
+def commits_on_state(key: bytes, store: StateStore, core: GossipCore) -> OwnRecordCommits:
+    """Own-record commits on `store`, publishing into `core` as the agent's gossip driver does."""
+    return OwnRecordCommits(store, lambda record: codec.encode(record, key, swarm="itest"),
+                            lambda seq, blob: core.add_local(seq, blob, 0.0), jpeg_quality=80)
 
 
 def landmark_asked(order: int):
@@ -41,13 +32,18 @@ def refused(seq: int) -> models.LandmarkDescriptor:
 
 
 def test_records_asked_together_share_one_commit_and_a_bad_one_takes_no_seq(tmp_path: Path) -> None:
+    key = write_key(tmp_path / "swarm.key")
+
     async def ask_together() -> tuple[list[object], int]:
         with StateStore(tmp_path / "state", "d001", "itest") as store:
-            agent, core = agent_on_state(tmp_path, store)
+            core = GossipCore("d001", random.Random(1), 0.0)
+            commits = commits_on_state(key, store, core)
             before = store.commits
             builders = [landmark_asked(0), landmark_asked(1), refused, landmark_asked(2), landmark_asked(3)]
-            results = await asyncio.gather(*(agent._commit_own(b, None) for b in builders), return_exceptions=True)
+            results = await asyncio.gather(*(commits.commit(b, None) for b in builders), return_exceptions=True)
             assert core.held_keys() == {("d001", seq) for seq in range(4)}  # published, all of them
+            assert commits.groups == 1
+            commits.close()
             return results, store.commits - before
 
     results, commits = asyncio.run(ask_together())
@@ -56,24 +52,28 @@ def test_records_asked_together_share_one_commit_and_a_bad_one_takes_no_seq(tmp_
     kept = [r for r in results if isinstance(r, models.LandmarkDescriptor)]
     assert [(r.seq, r.captured_at) for r in kept] == [(0, 0.0), (1, 1.0), (2, 2.0), (3, 3.0)]
     with StateStore(tmp_path / "state", "d001", "itest") as store:
-        key = (tmp_path / "swarm.key").read_bytes()
         held = [codec.decode(blob, key, swarm="itest") for _, blob in store.blobs("d001", 0, 10)]
         assert held == kept
 
 
 def test_a_group_the_state_refuses_is_published_by_nobody_and_its_seqs_are_reused(tmp_path: Path) -> None:
+    key = write_key(tmp_path / "swarm.key")
+
     async def refused_then_fine() -> tuple[list[object], models.LandmarkDescriptor, bytes | None]:
+        core = GossipCore("d001", random.Random(1), 0.0)
         store = StateStore(tmp_path / "state", "d001", "itest")
-        agent, core = agent_on_state(tmp_path, store)
+        failing = commits_on_state(key, store, core)
         store.close()  # every write now fails: the whole group with it
-        results = await asyncio.gather(agent._commit_own(landmark_asked(0), None),
-                                       agent._commit_own(landmark_asked(1), None), return_exceptions=True)
+        results = await asyncio.gather(failing.commit(landmark_asked(0), None),
+                                       failing.commit(landmark_asked(1), None), return_exceptions=True)
+        failing.close()
         assert core.held_keys() == set()
         with StateStore(tmp_path / "state", "d001", "itest") as reopened:
-            agent._store = reopened
+            commits = commits_on_state(key, reopened, core)
             frame = np.full((48, 64, 3), 120, np.uint8)
-            later, same_frame = await asyncio.gather(agent._commit_own(landmark_asked(2), frame),
-                                                     agent._commit_own(landmark_asked(3), frame))
+            later, same_frame = await asyncio.gather(commits.commit(landmark_asked(2), frame),
+                                                     commits.commit(landmark_asked(3), frame))
+            commits.close()
             assert core.held_keys() == {("d001", 0), ("d001", 1)}
             assert reopened.own_image(1) == reopened.own_image(0)  # one frame, one JPEG for both
             return results, later, reopened.own_image(0)
