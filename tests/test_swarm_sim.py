@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import socket
 import sqlite3
 import subprocess
 import sys
+import time
 from contextlib import closing
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ import pytest
 from drone_agent.runtime.map_service import MAX_FALSE_ALARMS
 from tools import bench_map_rebuilds, eval_run_merge
 from protocol.models import Alignment, Status
-from tools.swarm_sim.cli import UP_WINDOW_S, Progress, plan_run, progress_line
+from tools.swarm_sim.cli import UP_WINDOW_S, Progress, plan_run, progress_line, since_takeoff
 from tools.swarm_sim.runfile import RunFile
 from tools.swarm_sim.scenario import ScenarioError, load_scenario
 
@@ -128,12 +130,14 @@ def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:
 def test_the_swarm_takes_off_once_released_and_a_restart_resumes_that_flight(tmp_path: Path) -> None:
     run = plan_run(load_scenario(None, agents=2, duration_s=30.0), tmp_path / "run")
     assert run.flights_end() is None and not run.is_up("d000")  # nobody has taken off yet
+    assert since_takeoff(run) == -math.inf  # no fault of the scenario is due before the take-off
     run.mark_up("d000")
     assert run.is_up("d000") and not run.is_up("d001") and run.flights_end() is None
     takeoff = run.release_takeoff(1000.0)
     assert run.release_takeoff(2000.0) == takeoff == 1000.0  # the first release holds
     assert RunFile.load(run.directory).takeoff_time() == 1000.0  # a restarted process resumes its flight
     assert run.flights_end() == 1030.0
+    assert since_takeoff(run) == pytest.approx(time.time() - 1000.0, abs=5.0)  # the faults' clock
 
 
 def test_a_port_already_taken_stops_the_run_before_any_drone_flies(tmp_path: Path) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import secrets
 import signal
@@ -159,6 +160,12 @@ class Progress:
         return {n: s for n, s in self.latest.items() if now - self._heard_at[n] <= UP_WINDOW_S}
 
 
+def since_takeoff(run: RunFile) -> float:
+    """Seconds the swarm has flown (negative before its take-off time, -inf before it is released)."""
+    takeoff = run.takeoff_time()
+    return -math.inf if takeoff is None else time.time() - takeoff
+
+
 def progress_line(elapsed: float, statuses: dict[str, models.Status], honest: set[str], total: int) -> str:
     mine = [s for n, s in statuses.items() if n in honest]
     aligned = [len(s.aligned_origins) + 1 for s in mine if s.consensus_origin is not None]
@@ -206,13 +213,14 @@ def run_sim(scenario: Scenario, out: Path) -> int:
         partition = scenario.faults.partition
         while True:
             elapsed = time.monotonic() - started
-            while kills and kills[0].at_s <= elapsed:
+            flown = since_takeoff(run)  # the scenario's fault times count from the swarm's take-off
+            while kills and kills[0].at_s <= flown:
                 kill = kills.pop(0)
                 name = drone_name(kill.agent)
                 print(f"t={elapsed:5.0f}s  fault: kill -9 {name} (restart in {kill.down_s:.0f}s)", flush=True)
                 drones[name].kill()
                 restarts.append((kill.at_s + kill.down_s, name))
-            for due, name in [r for r in restarts if r[0] <= elapsed]:
+            for due, name in [r for r in restarts if r[0] <= flown]:
                 restarts.remove((due, name))
                 print(f"t={elapsed:5.0f}s  fault: restart {name}", flush=True)
                 drones[name].start()
@@ -222,7 +230,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                     run.release_takeoff(time.time() + TAKEOFF_DELAY_S)
                     print(f"t={elapsed:5.0f}s  take-off: {up}/{len(flyers)} drones up", flush=True)
             if cells is not None and partition is not None:
-                cut = partition.at_s <= elapsed < partition.heal_s
+                cut = partition.at_s <= flown < partition.heal_s
                 if cut == cells.relay.connected:
                     print(f"t={elapsed:5.0f}s  fault: {'cut the swarm in two' if cut else 'heal the partition'}",
                           flush=True)

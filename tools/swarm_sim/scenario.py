@@ -17,7 +17,7 @@ class _Strict(BaseModel):
 
 
 class KillRestart(_Strict):
-    """SIGKILL one agent at `at_s` (seconds into the run) and start it again `down_s` later, same state."""
+    """SIGKILL one agent `at_s` seconds after the take-off and start it again `down_s` later, same state."""
 
     agent: Annotated[int, Field(ge=0)]
     at_s: Annotated[float, Field(ge=0)]
@@ -25,7 +25,7 @@ class KillRestart(_Strict):
 
 
 class Partition(_Strict):
-    """Cut the swarm in two halves that cannot hear each other from `at_s` until `heal_s`."""
+    """Cut the swarm in two halves that cannot hear each other from `at_s` until `heal_s` (s after the take-off)."""
 
     at_s: Annotated[float, Field(ge=0)]
     heal_s: Annotated[float, Field(gt=0)]
