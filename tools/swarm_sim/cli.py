@@ -36,6 +36,9 @@ from tools.swarm_sim.world import world_info_for, write_world
 
 SWARM = "sim"
 POLL_S = 2.0
+# Reading 100 processes' PSS (smaps_rollup walks their page tables) takes ~2 s at 50 drones, as long
+# as the poll's own wait; peak RSS is a high-water mark and needs no sampling, PSS every 10 s will do.
+MEMORY_SAMPLE_S = 10.0
 UP_WINDOW_S = 15.0  # an agent heard this recently counts as up
 # The swarm takes off together once every drone's process is up (at most this long after the start):
 # fifty drones taking off as each came up stretched the flights over the minute their boots took.
@@ -197,6 +200,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     planned_end = max(node.start_at for node in run.nodes.values()) + MAX_BOOT_WAIT_S + scenario.duration_s
     statuses: dict[str, models.Status] = {}
     converged = False
+    next_memory_sample = 0.0
     with ExitStack() as stack:
         groups = [[e] for e in run.routers] if run.routers else [run.observer_connect]
         cells = None
@@ -235,8 +239,10 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                     print(f"t={elapsed:5.0f}s  fault: {'cut the swarm in two' if cut else 'heal the partition'}",
                           flush=True)
                     cells.relay.cut() if cut else cells.relay.heal()
-            for drone in drones.values():
-                drone.sample()
+            if elapsed >= next_memory_sample:
+                next_memory_sample = elapsed + MEMORY_SAMPLE_S
+                for drone in drones.values():
+                    drone.sample()
             dead = {name: drones[name].died for name in honest if drones[name].died is not None}
             if dead:
                 for name, code in sorted(dead.items()):
