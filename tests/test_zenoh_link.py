@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -23,7 +24,7 @@ import zenoh
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import DRAIN_CHUNK, IncomingQuery, Received, ZenohLink
 from protocol import codec
-from protocol.keys import KeyKind, digest_key, landmark_key, sync_key
+from protocol.keys import KeyKind, agent_key, digest_key, landmark_key, sync_key
 from protocol.models import Digest, LandmarkDescriptor, SyncRequest
 
 SWARM = "test"
@@ -277,6 +278,29 @@ def test_a_burst_is_handled_a_slice_per_turn_of_the_loop_so_a_camera_frame_is_no
             per_turn = [later - earlier for earlier, later in zip(handled_by_turn, handled_by_turn[1:])]
             assert b.wakeups < 300 and max(per_turn) <= DRAIN_CHUNK
             assert sum(1 for n in per_turn if n == DRAIN_CHUNK) >= 2  # the burst really came in slices
+
+    asyncio.run(main())
+
+
+def test_a_query_is_answered_before_the_samples_queued_ahead_of_it() -> None:
+    async def main() -> None:
+        with links(2) as [(a, _), (b, rb)]:
+            assert await until(lambda: len(rb.peers) >= 1)
+            handled_before: list[int] = []
+
+            def status(query: IncomingQuery) -> list[tuple[str, bytes]]:
+                handled_before.append(len(rb.landmarks))
+                return []
+
+            b.serve(KeyKind.STATUS, status)
+            await asyncio.sleep(0.5)  # the queryable's declaration reaches a
+            for seq in range(300):
+                a.put(landmark_key(SWARM, "a0", seq), encoded("a0", seq))
+            time.sleep(1.0)  # b's loop is busy (blocked): the burst waits in its inbox
+            a._require_session().get(agent_key(SWARM, KeyKind.STATUS, "a1"), timeout=10.0)
+            time.sleep(1.0)  # and the query behind it
+            assert await until(lambda: bool(handled_before) and len(rb.landmarks) == 300)
+            assert handled_before[0] < DRAIN_CHUNK, handled_before  # not after the 300 samples
 
     asyncio.run(main())
 
