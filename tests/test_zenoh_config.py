@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import json
+import socket
+import threading
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from drone_agent.runtime.zenoh_config import (
     ZenohSettings,
@@ -13,6 +16,7 @@ from drone_agent.runtime.zenoh_config import (
     loopback_settings,
     parse_override,
 )
+from drone_agent.runtime.zenoh_inserts import LEAN_TRANSPORT
 
 
 def _get(config: object, key: str) -> object:
@@ -45,6 +49,47 @@ def test_a_json5_file_is_the_base_and_inline_overrides_win(tmp_path: Path) -> No
     config = build_config(settings)
     assert _get(config, "mode") == "peer"  # the explicit setting is applied over the file
     assert _get(config, "transport/link/tx/lease") == 4000
+
+
+def test_without_a_file_the_transport_is_lean_and_a_file_keeps_its_own(tmp_path: Path) -> None:
+    lean = build_config(ZenohSettings(multicast_scouting=False))
+    for key, value in LEAN_TRANSPORT:
+        assert _get(lean, key) == json.loads(value)
+    assert _get(lean, "transport/link/tx/batch_size") < _get(zenoh.Config(), "transport/link/tx/batch_size")
+    file = tmp_path / "zenoh.json5"
+    file.write_text('{ transport: { link: { tx: { batch_size: 30000 } }, shared_memory: { enabled: true } } }')
+    own = build_config(ZenohSettings(multicast_scouting=False, config_file=file))
+    assert _get(own, "transport/link/tx/batch_size") == 30000
+    assert _get(own, "transport/shared_memory/enabled") is True
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def test_lean_peers_carry_a_message_of_many_batches_and_talk_to_a_default_client() -> None:
+    port = _free_port()
+    big = bytes(range(256)) * 400  # 100 KiB: a dozen 8 KiB batches
+    heard: list[bytes] = []
+    got = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        heard.append(sample.payload.to_bytes())
+        got.set()
+
+    client = zenoh.Config()  # Zenoh's own transport (64 KiB batches), as the zenoh CLI has
+    for key, value in (("mode", '"client"'), ("connect/endpoints", f'["tcp/127.0.0.1:{port}"]'),
+                       ("scouting/multicast/enabled", "false")):
+        client.insert_json5(key, value)
+    with zenoh.open(build_config(loopback_settings(port))) as peer, zenoh.open(client) as operator:
+        with operator.declare_subscriber("lean/test", on_sample):
+            for _ in range(50):  # until the subscription has reached the peer (bounded: 5 s)
+                peer.put("lean/test", big)
+                if got.wait(0.1):
+                    break
+    assert heard and heard[0] == big
 
 
 @pytest.mark.parametrize(

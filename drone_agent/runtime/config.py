@@ -217,11 +217,13 @@ class ZenohSection(_Section):
     def json5_inserts(self) -> list[tuple[str, str]]:
         """(path, JSON5 value) pairs to apply in order with ``zenoh.Config.insert_json5``.
 
-        Start from ``zenoh.Config.from_file(config_file)`` when a file is set, else ``zenoh.Config()``;
-        empty endpoint lists leave Zenoh's own choice alone; inline overrides come last and win.
+        Start from ``zenoh.Config.from_file(config_file)`` when a file is set, else ``zenoh.Config()``
+        with a drone radio's transport (``LEAN_TRANSPORT``); empty endpoint lists leave Zenoh's own
+        choice alone; inline overrides come last and win.
         """
         return json5_inserts(self.mode, self.listen, self.connect, self.multicast_scouting,
-                             ((key, json.dumps(value)) for key, value in self.overrides.items()))
+                             ((key, json.dumps(value)) for key, value in self.overrides.items()),
+                             lean_transport=self.config_file is None)
 
 
 class LoggingSection(_Section):

@@ -30,7 +30,8 @@ class ZenohSettings:
 
     def json5_inserts(self) -> list[tuple[str, str]]:
         """(config path, JSON5 value) pairs in the order they are applied."""
-        return json5_inserts(self.mode, self.listen, self.connect, self.multicast_scouting, self.overrides)
+        return json5_inserts(self.mode, self.listen, self.connect, self.multicast_scouting, self.overrides,
+                             lean_transport=self.config_file is None)
 
 
 def parse_override(text: str) -> tuple[str, str]:

@@ -8,11 +8,23 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Sequence
 
+# The transport of a drone on a radio, used when no Zenoh config file is given (a file owns these):
+# 8 KiB batches, not 64 KiB (a landmark is ~600 B, and Zenoh keeps up to 16 batches per link: in a
+# 50-drone mesh each drone has ~80 links), and no shared-memory pool (the peers are other drones).
+# 50 drones on one machine, a run each way: peak RSS per agent 397 -> 308 MB (PSS 307 -> 216).
+LEAN_TRANSPORT = (
+    ("transport/link/tx/batch_size", "8192"),
+    ("transport/link/rx/buffer_size", "16384"),
+    ("transport/shared_memory/enabled", "false"),
+)
+
 
 def json5_inserts(mode: str, listen: Sequence[str], connect: Sequence[str], multicast_scouting: bool,
-                  overrides: Iterable[tuple[str, str]] = ()) -> list[tuple[str, str]]:
-    """Inserts in the order they apply: empty endpoint lists leave Zenoh's own choice; overrides come last."""
-    inserts = [("mode", json.dumps(mode))]
+                  overrides: Iterable[tuple[str, str]] = (), lean_transport: bool = True) -> list[tuple[str, str]]:
+    """Inserts in the order they apply: LEAN_TRANSPORT (unless a config file sets the transport), mode,
+    endpoints (empty lists leave Zenoh's own choice), scouting; overrides come last."""
+    inserts = list(LEAN_TRANSPORT) if lean_transport else []
+    inserts.append(("mode", json.dumps(mode)))
     if listen:
         inserts.append(("listen/endpoints", json.dumps(list(listen))))
     if connect:
