@@ -109,7 +109,6 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
         anon_after = _anon_rss_mib()
         frame_ms = _camera_frame_ms(path, route, camera, frames)
         pose_ms = _per_call_ms(lambda i: route.pose_at(i * 0.05), 2000)
-        del world
     print(f"plain {width}x{height} copy: {copy_ms:.3f} ms/frame (baseline)")
     print(f"render {width}x{height} at {route.altitude_m:.0f} m: {render_ms:.2f} ms/frame "
           f"({render_ms / copy_ms:.1f}x the copy, {1e3 / render_ms:.0f} frames/s on one core)")
