@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from drone_agent.mapping.frame_graph import Edge, place_origins
-from drone_agent.mapping.refine import EdgeMatches, place_and_refine
+from drone_agent.mapping.refine import EdgeMatches, _Matches, _normal_equations, _world, place_and_refine
 from drone_agent.mapping.transform import RigidTransform
 
 TRUTH = {"a": RigidTransform.identity(), "b": RigidTransform.from_yaw(0.7, np.array([120.0, -40.0, 0.0])),
@@ -78,3 +78,30 @@ def test_other_places_among_a_pairs_inliers_do_not_pull_the_frames() -> None:
     for name in "bc":
         yaw_error, shift_error = errors(refined, name)
         assert yaw_error < 0.2 and shift_error < 1.0, (name, yaw_error, shift_error)
+
+
+def test_the_normal_equations_are_those_of_the_whole_jacobian() -> None:
+    """Summed per edge, the Gauss-Newton system equals J'WJ and J'Wr of every match's own rows."""
+    rng = np.random.default_rng(7)
+    edges = [matches(rng, a, b, 0.5) for a, b in (("a", "b"), ("b", "c"), ("a", "c"))]
+    edges.append(EdgeMatches("b", "c", np.zeros((0, 3)), np.zeros((0, 3))))  # an edge with no matches
+    slot = {"a": 0, "b": 1, "c": 2}
+    state = rng.normal(0.0, [0.3, 20.0, 20.0], (3, 3))
+    stack = _Matches.of(slot, edges)
+    residual = _world(state, stack.slot_a, stack.points_a) - _world(state, stack.slot_b, stack.points_b)
+    weight = rng.uniform(0.2, 1.0, residual.shape[0])
+    normal, gradient = _normal_equations(stack, residual, weight, state)
+    rows = []
+    for k in range(residual.shape[0]):  # each match's 2x9 Jacobian, written out
+        jacobian = np.zeros((2, 9))
+        for slot_k, points, sign in ((stack.slot_a[k], stack.points_a, 1.0), (stack.slot_b[k], stack.points_b, -1.0)):
+            yaw = state[slot_k, 0]
+            u = -math.sin(yaw) * points[k, 0] - math.cos(yaw) * points[k, 1]
+            v = math.cos(yaw) * points[k, 0] - math.sin(yaw) * points[k, 1]
+            jacobian[:, 3 * slot_k:3 * slot_k + 3] += sign * np.array([[u, 1.0, 0.0], [v, 0.0, 1.0]])
+        rows.append(jacobian)
+    whole = np.concatenate(rows)
+    w = np.repeat(weight, 2)
+    expected = whole.T @ (w[:, None] * whole)
+    assert np.allclose(normal.transpose(0, 2, 1, 3).reshape(9, 9), expected)
+    assert np.allclose(gradient.reshape(-1), whole.T @ (w * residual.reshape(-1)))

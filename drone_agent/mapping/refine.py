@@ -53,21 +53,27 @@ def _world(state: np.ndarray, index: int | np.ndarray, points: np.ndarray) -> np
 
 @dataclass(frozen=True)
 class _Matches:
-    """Every edge's matches in one stack: the slots of both origins of each match, and its points."""
+    """Every edge's matches in one stack, edge after edge: the slots of both origins of each match, its
+    points, and where each edge's matches start (an edge with none is left out)."""
 
     slot_a: np.ndarray
     slot_b: np.ndarray
     points_a: np.ndarray
     points_b: np.ndarray
+    edge_a: np.ndarray
+    edge_b: np.ndarray
+    starts: np.ndarray
 
     @classmethod
     def of(cls, slot: Mapping[str, int], edges: Sequence[EdgeMatches]) -> _Matches:
-        def slots(name: str, points: np.ndarray) -> np.ndarray:
-            return np.full(points.shape[0], slot[name], dtype=np.int64)
-        return cls(np.concatenate([slots(e.a, e.points_a) for e in edges]),
-                   np.concatenate([slots(e.b, e.points_b) for e in edges]),
+        edges = [e for e in edges if e.points_a.shape[0]]
+        counts = [e.points_a.shape[0] for e in edges]
+        edge_a = np.array([slot[e.a] for e in edges], dtype=np.int64)
+        edge_b = np.array([slot[e.b] for e in edges], dtype=np.int64)
+        return cls(np.repeat(edge_a, counts), np.repeat(edge_b, counts),
                    np.concatenate([e.points_a[:, :2] for e in edges]),
-                   np.concatenate([e.points_b[:, :2] for e in edges]))
+                   np.concatenate([e.points_b[:, :2] for e in edges]),
+                   edge_a, edge_b, np.cumsum([0, *counts[:-1]]))
 
 
 def _yaw_derivative(state: np.ndarray, slots: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,37 +82,53 @@ def _yaw_derivative(state: np.ndarray, slots: np.ndarray, points: np.ndarray) ->
     return -s * points[:, 0] - c * points[:, 1], c * points[:, 0] - s * points[:, 1]
 
 
+def _normal_equations(stack: _Matches, residual: np.ndarray, weight: np.ndarray, state: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss-Newton normal matrix (origins x origins blocks of 3x3) and gradient of all matches.
+
+    A match's Jacobian is J_a = [[u_a, 1, 0], [v_a, 0, 1]] for its first origin (u, v the yaw
+    derivative) and -J_b for its second, so an edge adds w J_a'J_a to block (a, a), w J_b'J_b to
+    (b, b), -w J_a'J_b to (a, b) and its transpose to (b, a). Those need only eight weighted sums per
+    edge, and the gradient four: one reduction over every match, then a few blocks per edge."""
+    ua, va = _yaw_derivative(state, stack.slot_a, stack.points_a)
+    ub, vb = _yaw_derivative(state, stack.slot_b, stack.points_b)
+    rx, ry = residual[:, 0], residual[:, 1]
+    terms = np.stack([np.ones_like(ua), ua, va, ub, vb, ua * ua + va * va, ub * ub + vb * vb, ua * ub + va * vb,
+                      ua * rx + va * ry, ub * rx + vb * ry, rx, ry], axis=1) * weight[:, None]
+    w, sua, sva, sub, svb, saa, sbb, sab, ga, gb, gx, gy = np.add.reduceat(terms, stack.starts, axis=0).T
+    zero = np.zeros_like(w)
+
+    def block(corner: np.ndarray, row: tuple[np.ndarray, np.ndarray], column: tuple[np.ndarray, np.ndarray]
+              ) -> np.ndarray:
+        return np.stack([np.stack([corner, *column], axis=1), np.stack([row[0], w, zero], axis=1),
+                         np.stack([row[1], zero, w], axis=1)], axis=1)
+
+    origins = state.shape[0]
+    normal = np.zeros((origins, origins, 3, 3))
+    cross = block(sab, (sub, svb), (sua, sva))  # J_a'J_b summed: its first row is a's, first column b's
+    np.add.at(normal, (stack.edge_a, stack.edge_a), block(saa, (sua, sva), (sua, sva)))
+    np.add.at(normal, (stack.edge_b, stack.edge_b), block(sbb, (sub, svb), (sub, svb)))
+    np.add.at(normal, (stack.edge_a, stack.edge_b), -cross)
+    np.add.at(normal, (stack.edge_b, stack.edge_a), -cross.transpose(0, 2, 1))
+    gradient = np.zeros((origins, 3))
+    np.add.at(gradient, stack.edge_a, np.stack([ga, gx, gy], axis=1))
+    np.add.at(gradient, stack.edge_b, -np.stack([gb, gx, gy], axis=1))
+    return normal, gradient
+
+
 def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches],
            scale_m: float | None = None) -> np.ndarray:
     """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put). With `scale_m`,
-    each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r.
-
-    A match's Jacobian is [[u, 1, 0], [v, 0, 1]] for its first origin (u, v the yaw derivative) and
-    minus that for its second, so its 3x3 blocks of the normal equations are written out and summed
-    per pair of origins with bincount, all matches at once (an edge at a time over a dense Jacobian,
-    a placement at 50 origins cost 164 ms; now 34)."""
+    each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r."""
+    if not any(edge.points_a.shape[0] for edge in edges):
+        return state  # nothing to fit: the frames stay where the chains put them
     stack = _Matches.of(slot, edges)
-    origins = state.shape[0]
-    unknowns = 3 * (origins - 1)
+    unknowns = 3 * (state.shape[0] - 1)
     for _ in range(GAUSS_NEWTON_ROUNDS):
         residual = _world(state, stack.slot_a, stack.points_a) - _world(state, stack.slot_b, stack.points_b)
         weight = (np.ones(residual.shape[0]) if scale_m is None
                   else 1.0 / (1.0 + np.sum(residual ** 2, axis=1) / scale_m ** 2))
-        sides = ((stack.slot_a, 1.0, *_yaw_derivative(state, stack.slot_a, stack.points_a)),
-                 (stack.slot_b, -1.0, *_yaw_derivative(state, stack.slot_b, stack.points_b)))
-        normal = np.zeros((origins, origins, 3, 3))
-        gradient = np.zeros((origins, 3))
-        for rows, sign, u, v in sides:
-            w = sign * weight
-            for k, entry in enumerate((w * (u * residual[:, 0] + v * residual[:, 1]),
-                                       w * residual[:, 0], w * residual[:, 1])):
-                gradient[:, k] += np.bincount(rows, entry, origins)
-            for columns, other_sign, p, q in sides:
-                ww = w * other_sign
-                cell = rows * origins + columns
-                for (i, j), entry in (((0, 0), ww * (u * p + v * q)), ((0, 1), ww * u), ((0, 2), ww * v),
-                                      ((1, 0), ww * p), ((2, 0), ww * q), ((1, 1), ww), ((2, 2), ww)):
-                    normal[:, :, i, j] += np.bincount(cell, entry, origins * origins).reshape(origins, origins)
+        normal, gradient = _normal_equations(stack, residual, weight, state)
         step = _step(normal[1:, 1:].transpose(0, 2, 1, 3).reshape(unknowns, unknowns), -gradient[1:].reshape(-1))
         state = state.copy()
         state[1:] += step.reshape(-1, 3)
