@@ -27,7 +27,7 @@ from tools.swarm_sim.fleet import drone_name, plan_fleet
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.network import TwoCells
 from tools.swarm_sim.observer import Observer
-from tools.swarm_sim.processes import DroneProcess
+from tools.swarm_sim.processes import DroneProcess, MemoryWatch
 from tools.swarm_sim.records import read_own_records
 from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, write_png
 from tools.swarm_sim.runfile import Node, RunFile
@@ -36,9 +36,7 @@ from tools.swarm_sim.world import world_info_for, write_world
 
 SWARM = "sim"
 POLL_S = 2.0
-# Reading 100 processes' PSS (smaps_rollup walks their page tables) takes ~2 s at 50 drones, as long
-# as the poll's own wait; peak RSS is a high-water mark and needs no sampling, PSS every 10 s will do.
-MEMORY_SAMPLE_S = 10.0
+MEMORY_SAMPLE_S = 10.0  # between the memory watch's sweeps (peak RSS is a high-water mark; PSS is sampled)
 UP_WINDOW_S = 15.0  # an agent heard this recently counts as up
 # The swarm takes off together once every drone's process is up (at most this long after the start):
 # fifty drones taking off as each came up stretched the flights over the minute their boots took.
@@ -200,7 +198,6 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     planned_end = max(node.start_at for node in run.nodes.values()) + MAX_BOOT_WAIT_S + scenario.duration_s
     statuses: dict[str, models.Status] = {}
     converged = False
-    next_memory_sample = 0.0
     with ExitStack() as stack:
         groups = [[e] for e in run.routers] if run.routers else [run.observer_connect]
         cells = None
@@ -213,6 +210,7 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                 time.sleep(delay)
             drone.start()
         stack.callback(stop_drones, list(drones.values()))
+        stack.enter_context(MemoryWatch(drones.values(), MEMORY_SAMPLE_S))
         observer = stack.enter_context(Observer(groups, SWARM, key))
         partition = scenario.faults.partition
         while True:
@@ -239,10 +237,6 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                     print(f"t={elapsed:5.0f}s  fault: {'cut the swarm in two' if cut else 'heal the partition'}",
                           flush=True)
                     cells.relay.cut() if cut else cells.relay.heal()
-            if elapsed >= next_memory_sample:
-                next_memory_sample = elapsed + MEMORY_SAMPLE_S
-                for drone in drones.values():
-                    drone.sample()
             dead = {name: drones[name].died for name in honest if drones[name].died is not None}
             if dead:
                 for name, code in sorted(dead.items()):

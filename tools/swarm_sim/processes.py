@@ -9,7 +9,9 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,8 +53,9 @@ class DroneProcess:
     def sample(self) -> None:
         """Fold the current peak memory into the record: the sum of the drone's processes' own
         high-water marks (VmHWM), and of their current PSS."""
-        if self.alive and self.process is not None:
-            pids = _tree(self.process.pid)
+        process = self.process  # the memory watch's thread reads it while the simulator may restart it
+        if process is not None and process.poll() is None:
+            pids = _tree(process.pid)
             self.peak_rss_mb = max(self.peak_rss_mb, sum(_field_kb(f"/proc/{p}/status", "VmHWM") for p in pids) / 1024.0)
             self.peak_pss_mb = max(self.peak_pss_mb,
                                    sum(_field_kb(f"/proc/{p}/smaps_rollup", "Pss") for p in pids) / 1024.0)
@@ -92,6 +95,34 @@ class DroneProcess:
         self.exit_codes.append(code)
         self.process = None
         return code
+
+
+class MemoryWatch:
+    """Samples the drones' memory every `interval_s` on a thread of its own, until the block ends.
+
+    Reading 100 busy processes' smaps_rollup (for their PSS) took ~20 s during a 50-drone flight:
+    in the simulator's poll loop, it held the progress line and the faults up that long."""
+
+    def __init__(self, drones: Iterable[DroneProcess], interval_s: float) -> None:
+        self.drones, self.interval_s = list(drones), interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="memory-watch", daemon=True)
+
+    def __enter__(self) -> MemoryWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for drone in self.drones:
+                if self._stop.is_set():
+                    return
+                drone.sample()
+            self._stop.wait(self.interval_s)
 
 
 def _tree(pid: int) -> list[int]:
