@@ -11,6 +11,7 @@ import zenoh
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agent_harness import free_port
 from drone_agent.runtime.config import (
     AgentConfig,
     ConfigError,
@@ -194,12 +195,6 @@ def test_bad_set_flags_are_reported() -> None:
     with pytest.raises(ConfigError) as info:
         overrides_from_args(args)
     assert len(error_lines(info)) == 2
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def test_zenoh_inserts_are_accepted_by_a_real_session(tmp_path: Path) -> None:

@@ -17,17 +17,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent_harness import free_port
 from drone_agent.navigation.autopilot import AutopilotEstimator
 from drone_agent.navigation.dead_reckoning import DeadReckoning
 from drone_agent.runtime.mavlink_source import LinkState, LinkStats, MavlinkSource, iter_messages, mavutil, replay_wait
 
 MAV = mavutil.mavlink
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def telemetry(k: int) -> list[Any]:

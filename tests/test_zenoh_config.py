@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import json
-import socket
 import threading
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from agent_harness import free_port
 from drone_agent.runtime.zenoh_config import (
     ZenohSettings,
     build_config,
@@ -63,14 +63,8 @@ def test_without_a_file_the_transport_is_lean_and_a_file_keeps_its_own(tmp_path:
     assert _get(own, "transport/shared_memory/enabled") is True
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
 def test_lean_peers_carry_a_message_of_many_batches_and_talk_to_a_default_client() -> None:
-    port = _free_port()
+    port = free_port()
     big = bytes(range(256)) * 400  # 100 KiB: a dozen 8 KiB batches
     heard: list[bytes] = []
     got = threading.Event()

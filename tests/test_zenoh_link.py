@@ -10,7 +10,6 @@ import asyncio
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from agent_harness import free_port
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import DRAIN_CHUNK, IncomingQuery, Received, ZenohLink
 from protocol import codec
@@ -30,12 +30,6 @@ from protocol.models import Digest, LandmarkDescriptor, SyncRequest
 SWARM = "test"
 KEY = b"k" * 32
 OTHER_KEY = b"x" * 32
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def decode(key: str, payload: bytes) -> object:
