@@ -167,7 +167,8 @@ def test_sigterm_stops_the_run_and_every_drone_it_started(tmp_path: Path) -> Non
     scenario_file.write_text("agents = 2\nduration_s = 60\nbase_port = 18900\n")
     out = tmp_path / "run"
     sim = subprocess.Popen([sys.executable, "-m", "tools.swarm_sim", "--scenario", str(scenario_file),
-                            "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           start_new_session=True)
     try:
         assert sim.stdout is not None
         for line in sim.stdout:  # bounded: the run prints progress every few seconds and ends by itself
@@ -176,12 +177,11 @@ def test_sigterm_stops_the_run_and_every_drone_it_started(tmp_path: Path) -> Non
         assert len(drone_pids(out.resolve())) == 2
         sim.terminate()
         output, _ = sim.communicate(timeout=60)
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-    assert sim.returncode == 130, output
-    assert "every drone process was stopped" in output
-    assert drone_pids(out.resolve()) == set()
+        assert sim.returncode == 130, output
+        assert "every drone process was stopped" in output
+        assert drone_pids(out.resolve()) == set()  # checked before the clean-up below could kill them
+    finally:  # a failed check must not leave the drones flying (the simulator alone was killed before)
+        stop_group(sim)
 
 
 @pytest.mark.timeout(600)  # four-minute flights, then the boot, the catch-up and the offline replays
