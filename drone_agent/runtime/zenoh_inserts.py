@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 # 50 drones on one machine, a run each way: peak RSS per agent 397 -> 308 MB (PSS 307 -> 216).
 # The data queue keeps Zenoh's default bytes (16 x 8 KiB = 2 x 64 KiB; batches are allocated as used):
 # with 2 small batches, puts beyond 16 KiB in a burst were dropped (300 landmarks put at once lost
-# some in 1 run of 6; none in 12 with 16).
+# some in 1 run of 6; none in 12 with 16). With it, a 50-drone run's peak RSS per agent: 325 MB (PSS 218).
 LEAN_TRANSPORT = (
     ("transport/link/tx/batch_size", "8192"),
     ("transport/link/tx/queue/size/data", "16"),
