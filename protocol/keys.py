@@ -1,8 +1,9 @@
 """Builds and parses every Zenoh key expression the swarm uses, under one swarm id prefix.
 
 Layout: swarm/<swarm>/<kind>/<agent>, or swarm/<swarm>/<kind>/<origin>/<seq> for the per-landmark
-kinds (lm, img). Builders raise ValueError on our own bad ids; parse_key raises ProtocolError(BAD_KEY)
-on a key from the network that does not parse exactly: nothing is guessed.
+kinds (lm, img, and lms: a batch of lm records named by its first seq). Builders raise ValueError on
+our own bad ids; parse_key raises ProtocolError(BAD_KEY) on a key from the network that does not parse
+exactly: nothing is guessed.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ class KeyKind(str, Enum):
     """What a key names; the value is the key's kind chunk."""
 
     LANDMARK = "lm"
+    BATCH = "lms"  # several of one origin's lm records in one sample (protocol/batch.py)
     DIGEST = "digest"
     MAP = "map"
     IMAGE = "img"
@@ -32,7 +34,7 @@ class KeyKind(str, Enum):
     SYNC = "sync"
 
 
-PER_LANDMARK_KINDS = frozenset({KeyKind.LANDMARK, KeyKind.IMAGE})
+PER_LANDMARK_KINDS = frozenset({KeyKind.LANDMARK, KeyKind.IMAGE, KeyKind.BATCH})  # <kind>/<origin>/<seq>
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,10 +80,15 @@ def image_key(swarm: str, origin: str, seq: int) -> str:
     return f"{_prefix(swarm)}/img/{check_id(origin, 'origin id')}/{check_seq(seq)}"
 
 
+def batch_key(swarm: str, origin: str, first_seq: int) -> str:
+    """Key of a batch of one origin's records, named by its first seq: swarm/<swarm>/lms/<origin>/<seq>."""
+    return f"{_prefix(swarm)}/lms/{check_id(origin, 'origin id')}/{check_seq(first_seq)}"
+
+
 def agent_key(swarm: str, kind: KeyKind, agent: str) -> str:
     """Key of a per-agent kind (digest, map, status, alive, sync): swarm/<swarm>/<kind>/<agent>."""
     if kind in PER_LANDMARK_KINDS:
-        raise ValueError(f"{kind.value} keys need an origin and a seq: use landmark_key/image_key")
+        raise ValueError(f"{kind.value} keys need an origin and a seq: use landmark_key/image_key/batch_key")
     return f"{_prefix(swarm)}/{kind.value}/{check_id(agent, 'agent id')}"
 
 
@@ -171,7 +178,7 @@ def build_key(parsed: ParsedKey) -> str:
     if parsed.kind in PER_LANDMARK_KINDS:
         if parsed.seq is None:
             raise ValueError(f"{parsed.kind.value} keys need a seq")
-        builder = landmark_key if parsed.kind is KeyKind.LANDMARK else image_key
+        builder = {KeyKind.LANDMARK: landmark_key, KeyKind.IMAGE: image_key, KeyKind.BATCH: batch_key}[parsed.kind]
         return builder(parsed.swarm, parsed.agent, parsed.seq)
     if parsed.seq is not None:
         raise ValueError(f"{parsed.kind.value} keys carry no seq")

@@ -71,7 +71,7 @@ statuses = st.builds(
     agent=ids, uptime_s=seconds, own_landmarks=counts, peer_landmarks=counts, fused_landmarks=counts,
     peers_seen=st.lists(ids, max_size=8).map(tuple), alignment=st.sampled_from(list(Alignment)),
     consensus_origin=st.none() | ids, aligned_origins=st.lists(ids, max_size=8).map(tuple),
-    traffic=st.dictionaries(st.sampled_from(list(KeyKind)), traffics, max_size=7),
+    traffic=st.dictionaries(st.sampled_from(list(KeyKind)), traffics, max_size=len(KeyKind)),
     rejected=st.dictionaries(ids, counts, max_size=5),
     sources=st.dictionaries(ids, st.builds(SourceHealth, ok=st.booleans(), detail=st.text(max_size=120)), max_size=3),
     map_hash=hexes, position=st.none() | vec3,

@@ -51,7 +51,7 @@ def test_wildcards() -> None:
 @given(swarm=ids, kind=st.sampled_from(list(KeyKind)), agent=ids, seq=seqs)
 @settings(max_examples=300)
 def test_build_parse_round_trip(swarm: str, kind: KeyKind, agent: str, seq: int) -> None:
-    per_landmark = kind in (KeyKind.LANDMARK, KeyKind.IMAGE)
+    per_landmark = kind in (KeyKind.LANDMARK, KeyKind.IMAGE, KeyKind.BATCH)
     parsed = ParsedKey(swarm, kind, agent, seq if per_landmark else None)
     key = build_key(parsed)
     assert parse_key(key) == parsed
