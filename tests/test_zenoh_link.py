@@ -24,7 +24,8 @@ from agent_harness import free_port
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import DRAIN_CHUNK, IncomingQuery, Received, ZenohLink
 from protocol import codec
-from protocol.keys import KeyKind, agent_key, digest_key, landmark_key, sync_key
+from protocol.batch import encode_batch
+from protocol.keys import KeyKind, agent_key, batch_key, digest_key, landmark_key, sync_key
 from protocol.models import Digest, LandmarkDescriptor, SyncRequest
 
 SWARM = "test"
@@ -231,6 +232,35 @@ def test_garbage_and_forged_payloads_are_counted_per_reason_and_peer_and_logged_
         assert len(_warnings_about("rogue", caplog)) == 2
 
     caplog.set_level(logging.WARNING, logger="drone_agent.runtime.zenoh_link")
+    asyncio.run(main())
+
+
+def test_a_batch_is_heard_as_its_records_and_a_bad_record_or_batch_lets_nothing_false_in() -> None:
+    async def main() -> None:
+        port, ra = free_port(), Recorder()
+        with ZenohLink(build_config(loopback_settings(port)), SWARM, "a0", decode, ra) as a:
+            with zenoh.open(build_config(loopback_settings(free_port(), [port]))) as peer:
+                token = peer.liveliness().declare_token(f"swarm/{SWARM}/alive/a1")
+                assert await until(lambda: "a1" in ra.alive())
+                good = encode_batch([(3, encoded("a1", 3)), (4, encoded("a1", 4)), (9, encoded("a1", 9))])
+                peer.put(batch_key(SWARM, "a1", 3), good)
+                assert await until(lambda: len(ra.landmarks) == 3)
+                # a forged record and one of another origin among good ones; a torn batch; a key that lies
+                mixed = encode_batch([(10, encoded("a1", 10, key=OTHER_KEY)), (11, encoded("a2", 11)),
+                                      (12, encoded("a1", 12))])
+                peer.put(batch_key(SWARM, "a1", 10), mixed)
+                peer.put(batch_key(SWARM, "a1", 20), good[:-7])
+                peer.put(batch_key(SWARM, "a1", 30), good)
+                assert await until(lambda: sum(a.rejections().values()) >= 4)
+                token.undeclare()
+        assert [(r.key.kind, r.key.agent, r.key.seq) for r in ra.landmarks] == [
+            (KeyKind.LANDMARK, "a1", 3), (KeyKind.LANDMARK, "a1", 4), (KeyKind.LANDMARK, "a1", 9),
+            (KeyKind.LANDMARK, "a1", 12)]
+        assert [r.message for r in ra.landmarks] == [descriptor("a1", seq) for seq in (3, 4, 9, 12)]
+        assert a.rejections() == {"bad_mac": 1, "key_mismatch": 2, "malformed": 1}
+        heard = a.traffic()[KeyKind.BATCH]
+        assert (heard.msgs_in, heard.bytes_in) == (4, 3 * len(good) - 7 + len(mixed))
+
     asyncio.run(main())
 
 

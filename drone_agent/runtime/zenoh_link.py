@@ -1,7 +1,7 @@
 """The Zenoh adapter: owns one session and turns it into calls on the loop thread, bytes counted per kind.
 
 Thin on purpose (the gossip logic is the pure core's): it declares the subscribers for peers'
-landmarks and digests, the liveliness token and subscriber, and the queryables the agent serves;
+landmarks (alone or in batches, each record handed over as if it came alone) and digests, the liveliness token and subscriber, and the queryables the agent serves;
 it puts, and gets with callbacks: a get holds no thread while it waits (queries that held the
 loop's worker threads kept 50 agents' state commits and catch-ups waiting for one another), and
 replies still reach this process's own queryables. Zenoh callbacks only append to a bounded inbox
@@ -22,12 +22,14 @@ from typing import Protocol
 
 import zenoh
 
+from protocol.batch import decode_batch
 from protocol.errors import ProtocolError
 from protocol.keys import (
     KeyKind,
     ParsedKey,
     agent_key,
     alive_key,
+    build_key,
     check_id,
     kind_wildcard,
     origin_wildcard,
@@ -150,7 +152,7 @@ class ZenohLink:
         self._session = session
         try:
             remote = zenoh.Locality.REMOTE
-            for kind in (KeyKind.LANDMARK, KeyKind.DIGEST):
+            for kind in (KeyKind.LANDMARK, KeyKind.BATCH, KeyKind.DIGEST):
                 self._declared.append(
                     session.declare_subscriber(
                         kind_wildcard(self.swarm, kind), self._on_sample, allowed_origin=remote
@@ -336,13 +338,34 @@ class ZenohLink:
 
     def _handle_sample(self, sample: zenoh.Sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        received = self._accept(key, payload, count=True)
+        parsed = self._parsed(key)
+        if parsed is None:
+            return
+        self._count_in(parsed.kind, len(payload))
+        if parsed.kind is KeyKind.BATCH:
+            self._handle_batch(parsed, payload)
+            return
+        received = self._decoded(parsed, key, payload)
         if received is None:
             return
-        if received.key.kind is KeyKind.LANDMARK:
+        if parsed.kind is KeyKind.LANDMARK:
             self._listener.landmark_received(received)
-        elif received.key.kind is KeyKind.DIGEST:
+        elif parsed.kind is KeyKind.DIGEST:
             self._listener.digest_received(received)
+
+    def _handle_batch(self, parsed: ParsedKey, payload: bytes) -> None:
+        """Each record of a batch, decoded and heard as if it had arrived alone on its lm key."""
+        assert parsed.seq is not None  # parse_key gives every per-landmark kind a seq
+        try:
+            records = decode_batch(payload, parsed.seq)
+        except ProtocolError as error:
+            self._reject(error.reason.value, parsed.agent, error.detail)
+            return
+        for seq, body in records:
+            record_key = ParsedKey(parsed.swarm, KeyKind.LANDMARK, parsed.agent, seq)
+            received = self._decoded(record_key, build_key(record_key), body)
+            if received is not None:
+                self._listener.landmark_received(received)
 
     def _handle_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -382,15 +405,19 @@ class ZenohLink:
         finally:
             query.drop()  # type: ignore[no-untyped-call]
 
-    def _accept(self, key: str, payload: bytes, count: bool = False) -> Received | None:
+    def _accept(self, key: str, payload: bytes) -> Received | None:
         """Parse the key and decode the payload; a rejection is counted and logged, never raised."""
+        parsed = self._parsed(key)
+        return None if parsed is None else self._decoded(parsed, key, payload)
+
+    def _parsed(self, key: str) -> ParsedKey | None:
         try:
-            parsed = parse_key(key)
+            return parse_key(key)
         except ProtocolError as error:
             self._reject(error.reason.value, UNKNOWN_PEER, error.detail)
             return None
-        if count:
-            self._count_in(parsed.kind, len(payload))
+
+    def _decoded(self, parsed: ParsedKey, key: str, payload: bytes) -> Received | None:
         try:
             message = self._decode(key, payload)
         except ProtocolError as error:
