@@ -7,7 +7,7 @@ import random
 from collections.abc import Callable
 
 from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
-from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.runtime.gossip_driver import BATCH_BYTES, GossipDriver
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import Received, ZenohLink
 from protocol import codec
@@ -54,6 +54,12 @@ class Agent:
         self.driver.add_local(seq, payload)
 
 
+def puts(agent: Agent) -> int:
+    """Landmark puts, alone or in batches."""
+    traffic = agent.link.traffic()
+    return traffic[KeyKind.LANDMARK].msgs_out + traffic[KeyKind.BATCH].msgs_out
+
+
 async def until(predicate: Callable[[], bool], attempts: int = 1000) -> bool:
     for _ in range(attempts):  # at most 10 s
         if predicate():
@@ -71,11 +77,11 @@ def test_a_late_joiner_and_a_restarted_agent_catch_up_through_digests_and_direct
                 g0.make(seq)
                 g1.make(seq)
             assert await until(lambda: len(g0.state) == len(g1.state) == 8)
-            puts_before = g0.link.traffic()[KeyKind.LANDMARK].msgs_out
+            puts_before = puts(g0)
             with Agent("g2", free_port(), seed, {}) as g2:
                 assert await until(lambda: g2.state == g0.state)
                 assert g2.link.traffic()[KeyKind.SYNC].bytes_in >= sum(len(p) for p in g0.state.values())
-                assert g0.link.traffic()[KeyKind.LANDMARK].msgs_out == puts_before  # nothing re-put
+                assert puts(g0) == puts_before  # nothing re-put
                 kept = dict(g2.state)
             for seq in range(4, 6):
                 g0.make(seq)  # made while g2 is down
@@ -83,5 +89,31 @@ def test_a_late_joiner_and_a_restarted_agent_catch_up_through_digests_and_direct
                 assert await until(lambda: again.state == g0.state == g1.state)
                 assert again.driver.core.counters["in.landmark"] == 2  # only what it missed
                 assert again.driver.core.version_vector() == {"g0": 5, "g1": 3}
+
+    asyncio.run(main())
+
+
+def test_records_made_in_one_turn_go_out_as_batches_and_a_lone_record_on_its_own_key() -> None:
+    async def main() -> None:
+        seed = free_port()
+        with Agent("g0", seed, None, {}) as g0, Agent("g1", free_port(), seed, {}) as g1:
+            assert await until(lambda: "g1" in g0.driver.core.peers and "g0" in g1.driver.core.peers)
+            for seq in range(5):
+                g0.make(seq)
+            assert await until(lambda: len(g1.state) == 5)
+            sent = g0.link.traffic()
+            assert (sent[KeyKind.BATCH].msgs_out, sent[KeyKind.LANDMARK].msgs_out) == (1, 0)
+            g0.make(5)
+            assert await until(lambda: len(g1.state) == 6)
+            sent = g0.link.traffic()
+            assert (sent[KeyKind.BATCH].msgs_out, sent[KeyKind.LANDMARK].msgs_out) == (1, 1)
+            for seq in range(6, 36):  # 30 records of 592 B: 12 fit in one 7 KiB batch
+                g0.make(seq)
+            assert await until(lambda: len(g1.state) == 36)
+            assert g1.state == g0.state
+            sent = g0.link.traffic()
+            assert sent[KeyKind.BATCH].msgs_out == 1 + 3
+            assert sent[KeyKind.BATCH].bytes_out < 4 * (BATCH_BYTES + 256)
+            assert g1.driver.core.counters["in.landmark"] == 36
 
     asyncio.run(main())

@@ -1,8 +1,9 @@
 """Runs a pure GossipCore over a ZenohLink on the asyncio loop: the core's one timer, its actions sent.
 
 The aioquic-style adapter: inputs from the link (landmarks, digests, liveliness, sync queries) become
-core calls with `now = loop.time()`; Publish / SendDigest / Fetch become puts and directed gets;
-the core's `get_timer()` is kept armed as one loop timer. New landmarks are handed to the agent.
+core calls with `now = loop.time()`; Publish / SendDigest / Fetch become puts and directed gets (the
+records published in one turn of the loop go out as one batch, protocol/batch.py); the core's
+`get_timer()` is kept armed as one loop timer. New landmarks are handed to the agent.
 """
 from __future__ import annotations
 
@@ -12,11 +13,15 @@ from collections.abc import Callable
 
 from drone_agent.gossip import Fetch, GossipCore, Publish, SendDigest
 from drone_agent.runtime.zenoh_link import IncomingQuery, Received, ZenohLink
-from protocol.keys import KeyKind, digest_key, landmark_key
+from protocol.batch import MAX_RECORDS, encode_batch
+from protocol.keys import KeyKind, batch_key, digest_key, landmark_key
 from protocol.models import Digest, LandmarkDescriptor, Message, PairHint, SeqRange, SyncRequest
 
 LOG = logging.getLogger(__name__)
 Encoder = Callable[[Message], bytes]
+# A batch's records fit in one 8 KiB Zenoh batch (LEAN_TRANSPORT), so a put is never fragmented;
+# a commit group is ~5 records of ~600 B.
+BATCH_BYTES = 7 * 1024
 
 
 class GossipDriver:
@@ -40,6 +45,7 @@ class GossipDriver:
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at: float | None = None
         self._fetches: set[asyncio.Task[None]] = set()
+        self._kick_scheduled = False
 
     def attach(self, link: ZenohLink) -> None:
         """Start driving: serve sync queries on `link` and arm the core's timer (inside the loop)."""
@@ -57,9 +63,12 @@ class GossipDriver:
         self._link = None
 
     def add_local(self, seq: int, payload: bytes) -> None:
-        """Our own landmark, already committed to state: hold and publish it."""
+        """Our own landmark, already committed to state: hold it, and publish it with the others added
+        in this turn of the loop (a commit group), as one batch."""
         self.core.add_local(seq, payload, self._now())
-        self._kick()
+        if not self._kick_scheduled and self._loop is not None:
+            self._kick_scheduled = True
+            self._loop.call_soon(self._scheduled_kick)
 
     # --- LinkListener -------------------------------------------------------------------------
 
@@ -103,15 +112,23 @@ class GossipDriver:
             for seq, payload in self.core.serve_sync(request.origin, ranges)
         ]
 
+    def _scheduled_kick(self) -> None:
+        self._kick_scheduled = False
+        self._kick()
+
     def _kick(self) -> None:
         """Send what the core wants sent, then keep its one timer armed."""
         link = self._link
         if link is None or self._loop is None:
             return
+        records: list[Publish] = []
         while (action := self.core.next_action()) is not None:
             if isinstance(action, Publish):
-                link.put(landmark_key(self._swarm, action.origin, action.seq), action.payload)
-            elif isinstance(action, SendDigest):
+                records.append(action)
+                continue
+            self._publish(link, records)  # in order: a digest never runs ahead of the records it counts
+            records = []
+            if isinstance(action, SendDigest):
                 own = action.version_vector.get(self.core.agent_id, -1)
                 digest = Digest(agent=self.core.agent_id, next_seq=own + 1, held=action.version_vector)
                 link.put(digest_key(self._swarm, self.core.agent_id), self._encode(digest))
@@ -119,7 +136,17 @@ class GossipDriver:
                 task = self._loop.create_task(self._fetch(link, action))
                 self._fetches.add(task)
                 task.add_done_callback(self._fetches.discard)
+        self._publish(link, records)
         self._arm(self.core.get_timer())
+
+    def _publish(self, link: ZenohLink, records: list[Publish]) -> None:
+        """Put our records: one alone on its lm key, several as batches that each fit one Zenoh batch."""
+        for group in _batches(records):
+            if len(group) == 1:
+                link.put(landmark_key(self._swarm, group[0].origin, group[0].seq), group[0].payload)
+            else:
+                link.put(batch_key(self._swarm, group[0].origin, group[0].seq),
+                         encode_batch([(publish.seq, publish.payload) for publish in group]))
 
     def _arm(self, when: float | None) -> None:
         if when == self._timer_at or self._loop is None:
@@ -146,3 +173,16 @@ class GossipDriver:
             self._take_landmark(received)
         self.core.fetch_finished(fetch.peer, fetch.origin, self._now())
         self._kick()
+
+
+def _batches(records: list[Publish]) -> list[list[Publish]]:
+    """Our records (one origin, in seq order) in runs of at most MAX_RECORDS and BATCH_BYTES of payload."""
+    groups: list[list[Publish]] = []
+    size = 0
+    for publish in records:
+        if not groups or len(groups[-1]) >= MAX_RECORDS or size + len(publish.payload) > BATCH_BYTES:
+            groups.append([])
+            size = 0
+        groups[-1].append(publish)
+        size += len(publish.payload)
+    return groups

@@ -18,7 +18,7 @@ from tools.swarm_sim.report_png import MapLayers, write_map_png
 from tools.swarm_sim.truth import Frame2D, frame_errors, landmark_rms
 from tools.swarm_sim.world import open_world
 
-GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.DIGEST, KeyKind.SYNC)
+GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.BATCH, KeyKind.DIGEST, KeyKind.SYNC)
 MATCH_TOLERANCE_M = 10.0
 
 
