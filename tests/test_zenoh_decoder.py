@@ -16,6 +16,7 @@ from protocol_strategies import example_messages, messages
 from swarm_map_live import AGENTS, BIN, SWARM, LiveSwarm, live_swarm, record_flights, stop_process, wait_for, write_key
 
 from protocol import codec
+from protocol.batch import encode_batch
 from protocol.models import KIND_OF, Message
 from tools.swarm_map.zenoh_decoder import decode, describe
 
@@ -84,6 +85,23 @@ def test_garbage_is_one_error_line(data: bytes) -> None:
     fields = one_json_line(decode("swarm/alpha/lm/d01/0", data))
     assert fields["verified"] is False and fields["bytes"] == len(data)
     assert ("error" in fields) != ("kind" in fields)
+
+
+def test_a_batch_is_a_verified_line_per_record_on_its_lm_key_and_a_torn_one_an_error_line() -> None:
+    descriptor = example_messages()[0]  # origin d07, seq 300
+    records = [(seq, codec.encode(descriptor.model_copy(update={"seq": seq}), KEY, swarm="alpha"))
+               for seq in (300, 301)]
+    batch = encode_batch(records)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SWARM_KEY_FILE", "")
+        lines = [json.loads(line) for line in decode("swarm/alpha/lms/d07/300", batch).split("\n")]
+    assert [(line["key"], line["seq"], line["bytes"]) for line in lines] == [
+        ("swarm/alpha/lm/d07/300", 300, len(records[0][1])), ("swarm/alpha/lm/d07/301", 301, len(records[1][1]))]
+    assert describe("swarm/alpha/lm/d07/301", records[1][1], KEY)["verified"] is True
+    torn = one_json_line(decode("swarm/alpha/lms/d07/300", batch[:-9]))
+    assert torn["verified"] is False and str(torn["error"]).startswith("malformed: batch")
+    misnamed = one_json_line(decode("swarm/alpha/lms/d07/299", batch))
+    assert str(misnamed["error"]).startswith("key_mismatch: batch starts at seq 300")
 
 
 @settings(max_examples=300, deadline=None)

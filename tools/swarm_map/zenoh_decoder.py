@@ -14,7 +14,8 @@ from typing import Any
 from protocol import codec
 from protocol.auth import SwarmKeyError, load_swarm_key
 from protocol.errors import ProtocolError, Reason
-from protocol.keys import parse_key
+from protocol.batch import decode_batch
+from protocol.keys import KeyKind, ParsedKey, build_key, parse_key
 from protocol.models import MessageKind
 from protocol.wire import decode_body
 from tools.swarm_map.connection import KEY_FILE_VARIABLE
@@ -24,15 +25,32 @@ RESERVED_FIELDS = frozenset({"key", "bytes", "verified", "format", "mac", "error
 
 
 def decode(key: str, value: bytes) -> str:
-    """zenoh-cli's decoder hook: one line of JSON describing `value` received on `key` (a str or a KeyExpr)."""
+    """zenoh-cli's decoder hook: one line of JSON describing `value` received on `key` (a str or a KeyExpr);
+    a batch (an lms key) gives a line per record, each as if it had come alone on its lm key."""
     swarm_key, key_error = key_from_environment()
+    lines = []
+    for record_key, record in _records(str(key), value):
+        try:
+            fields = describe(record_key, record, swarm_key)
+        except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
+            fields = {"key": record_key, "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}
+        if key_error:
+            fields["key_error"] = key_error
+        lines.append(json.dumps(fields, separators=(",", ":"), ensure_ascii=True))
+    return "\n".join(lines)
+
+
+def _records(key: str, value: object) -> list[tuple[str, object]]:
+    """A batch's records on their own lm keys; any other sample, or a malformed batch, as it came."""
     try:
-        fields = describe(str(key), value, swarm_key)
-    except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
-        fields = {"key": str(key), "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}
-    if key_error:
-        fields["key_error"] = key_error
-    return json.dumps(fields, separators=(",", ":"), ensure_ascii=True)
+        parsed = parse_key(key)
+        if parsed.kind is not KeyKind.BATCH or parsed.seq is None or not isinstance(value, (bytes, bytearray)):
+            return [(key, value)]
+        records = decode_batch(bytes(value), parsed.seq)
+    except ProtocolError:
+        return [(key, value)]
+    return [(build_key(ParsedKey(parsed.swarm, KeyKind.LANDMARK, parsed.agent, seq)), payload)
+            for seq, payload in records]
 
 
 def key_from_environment() -> tuple[bytes | None, str | None]:
@@ -59,9 +77,20 @@ def describe(key: str, value: bytes, swarm_key: bytes | None) -> dict[str, Any]:
     if data[:1] == b"{":
         return head | _describe_json(data)
     try:
+        batch = _batch_key(key)
+        if batch is not None:  # _records passed it on whole: it did not decode as a batch
+            decode_batch(data, batch.seq or 0)
         return head | _describe_envelope(key, data, swarm_key)
     except ProtocolError as error:
         return head | {"verified": False, "error": str(error)}
+
+
+def _batch_key(key: str) -> ParsedKey | None:
+    try:
+        parsed = parse_key(key)
+    except ProtocolError:
+        return None
+    return parsed if parsed.kind is KeyKind.BATCH else None
 
 
 def _describe_json(data: bytes) -> dict[str, Any]:
