@@ -5,7 +5,8 @@ Part 1 (pure, simulated seconds): a seeded 50-agent swarm on the in-memory netwo
 a share of publish deliveries lost; figures are bytes moved / minimum (each descriptor once to each
 drone) and the digest bytes of Trickle vs a digest from every agent every Imin seconds.
 Part 2 (real Zenoh on 127.0.0.1, the sender in another process): messages per second and receiver CPU
-per message through ZenohLink (deque, one wake-up per batch) vs loop.call_soon_threadsafe per sample.
+per message through ZenohLink (deque, one wake-up per batch) vs loop.call_soon_threadsafe per sample,
+and the same records put as batches of a commit group's size (protocol/batch.py) vs one per put.
 Usage: python tools/bench_gossip.py [--agents 50] [--per-agent 10] [--loss 0.2] [--messages 20000]
 """
 from __future__ import annotations
@@ -74,7 +75,8 @@ def free_port() -> int:
 # The sender runs in its own process so that only the receiving side's CPU is measured here.
 SENDER = """
 import sys, time, zenoh
-port, count, size = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+from protocol.batch import encode_batch
+port, count, size, per_put = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 config = zenoh.Config()
 config.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%d"]' % port)
 config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
@@ -86,10 +88,15 @@ with zenoh.open(config) as session:
         time.sleep(0.01)
     time.sleep(0.2)
     payload = bytes(size)
-    for seq in range(count):
-        session.put("swarm/bench/lm/src/%d" % (seq % 1000), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    for first in range(0, count, per_put):
+        if per_put == 1:
+            key, body = "swarm/bench/lm/src/%d" % (first % 1000), payload
+        else:
+            key, body = "swarm/bench/lms/src/%d" % first, encode_batch([(first + k, payload) for k in range(per_put)])
+        session.put(key, body, congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(1.0)
 """
+RECORDS_PER_BATCH = 5  # a drone's commit group in a 50-drone swarm-sim run: 250 records in 48 commits
 
 
 class _Counting:
@@ -108,9 +115,11 @@ class _Counting:
         return None
 
 
-async def _receive(messages: int, count: Callable[[], int], port: int) -> tuple[int, float, float]:
+async def _receive(messages: int, count: Callable[[], int], port: int,
+                   per_put: int = 1) -> tuple[int, float, float]:
     """Run the sender process; return (delivered, msg/s, receiver CPU µs per message) once arrivals stop."""
-    sender = subprocess.Popen([sys.executable, "-c", SENDER, str(port), str(messages), str(DESCRIPTOR_BYTES)])
+    sender = subprocess.Popen([sys.executable, "-c", SENDER, str(port), str(messages), str(DESCRIPTOR_BYTES),
+                               str(per_put)])
     try:
         for _ in range(3000):  # wait (bounded, ~30 s) for the first message
             if count() > 0:
@@ -131,14 +140,15 @@ async def _receive(messages: int, count: Callable[[], int], port: int) -> tuple[
     return last_seen, got / max(last_at - wall, 1e-9), 1e6 * (last_cpu - cpu) / max(got, 1)
 
 
-async def _link_rate(messages: int, batched: bool) -> tuple[int, float, float]:
-    """Both sides do the same per-message work (key parse, decode, listener); only the hand-off differs."""
+async def _link_rate(messages: int, batched: bool, per_put: int = 1) -> tuple[int, float, float]:
+    """Both sides do the same per-message work (key parse, decode, listener); only the hand-off differs.
+    With `per_put` > 1 the sender puts the messages as batches of that many records (ZenohLink only)."""
     port = free_port()
     config = build_config(loopback_settings(port))
     counter = _Counting()
     if batched:
         with ZenohLink(config, "bench", "dst", _decode, counter):
-            return await _receive(messages, lambda: counter.count, port)
+            return await _receive(messages, lambda: counter.count, port, per_put)
     loop = asyncio.get_running_loop()
 
     def handle(key: str, payload: bytes) -> None:
@@ -160,19 +170,23 @@ def _decode(key: str, payload: bytes) -> object:
 
 
 def link_part(messages: int, rounds: int = 3) -> None:
-    """Alternate the two hand-offs `rounds` times (the machine is shared) and print the medians."""
-    runs: dict[bool, list[tuple[int, float, float]]] = {True: [], False: []}
+    """Alternate the hand-offs `rounds` times (the machine is shared) and print the medians."""
+    variants = {"link": (True, 1), "per_sample": (False, 1), "batches": (True, RECORDS_PER_BATCH)}
+    runs: dict[str, list[tuple[int, float, float]]] = {name: [] for name in variants}
     for _ in range(rounds):
-        for batched in (True, False):
-            runs[batched].append(asyncio.run(_link_rate(messages, batched)))
-    (got, rate, cpu), (base_got, base_rate, base_cpu) = (
-        tuple(statistics.median(run[i] for run in runs[b]) for i in range(3)) for b in (True, False)
+        for name, (batched, per_put) in variants.items():
+            runs[name].append(asyncio.run(_link_rate(messages, batched, per_put)))
+    (got, rate, cpu), (base_got, base_rate, base_cpu), (lot_got, lot_rate, lot_cpu) = (
+        tuple(statistics.median(run[i] for run in runs[name]) for i in range(3)) for name in variants
     )
     print(f"Zenoh loopback, {messages} puts of {DESCRIPTOR_BYTES} B (sender blocks on congestion) from another")
     print(f"process into this loop, medians of {rounds} alternated rounds:")
     print(f"  ZenohLink (deque, one wake-up per batch)   {got:7.0f} arrived {rate:9.0f} msg/s {cpu:6.1f} us CPU/msg")
     print(f"  baseline: call_soon_threadsafe per sample {base_got:7.0f} arrived {base_rate:9.0f} msg/s {base_cpu:6.1f} us CPU/msg")
     print(f"  ratio ZenohLink/baseline: throughput {rate / base_rate:5.2f}, CPU per message {cpu / base_cpu:5.2f}")
+    print(f"  ZenohLink, the same records in batches of {RECORDS_PER_BATCH} (lms keys)"
+          f" {lot_got:7.0f} arrived {lot_rate:9.0f} rec/s {lot_cpu:6.1f} us CPU/rec")
+    print(f"  ratio batches/one record per put: throughput {lot_rate / rate:5.2f}, CPU per record {lot_cpu / cpu:5.2f}")
 
 
 def main(agents: int, per_agent: int, loss: float, messages: int, seed: int) -> None:
