@@ -1,10 +1,11 @@
 """The Zenoh adapter: owns one session and turns it into calls on the loop thread, bytes counted per kind.
 
 Thin on purpose (the gossip logic is the pure core's): it declares the subscribers for peers'
-landmarks (alone or in batches, each record handed over as if it came alone) and digests, the liveliness token and subscriber, and the queryables the agent serves;
-it puts, and gets with callbacks: a get holds no thread while it waits (queries that held the
-loop's worker threads kept 50 agents' state commits and catch-ups waiting for one another), and
-replies still reach this process's own queryables. Zenoh callbacks only append to a bounded inbox
+landmarks (alone or in batches, each record handed over as if it came alone) and digests, the
+liveliness token and subscriber, and the queryables the agent serves; it puts, and gets with
+callbacks: a get holds no thread while it waits (queries that held the loop's worker threads kept
+50 agents' state commits and catch-ups waiting for one another), and replies still reach this
+process's own queryables. Zenoh callbacks only append to a bounded inbox
 (queries ahead of samples) and wake the loop once per batch. Payloads stay opaque bytes: an injected
 `decode(key, payload)` judges them, and what it rejects is counted per reason and per peer and
 logged at most once per peer per minute, never raised.
