@@ -24,13 +24,13 @@ __all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hi
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
 # The a-contrario bound per pair (expected chance fits as well supported), Bonferroni-corrected for
-# the ~10 pairs a searcher tests in a 10-drone swarm. At 1.0 one 50-drone run accepted a 7-inlier edge
-# that chance explains 0.64 times and put an origin 162 degrees off. Rebuilt offline from eight
-# 50-drone runs' records (tools/eval_run_merge.py), 0.1 refuses it: 174 origins aligned in all against
-# 180, 28 frames off by over 5 deg or 10 m against 33; 5-, 10- and 25-drone runs unchanged. 1/49 (a
-# 50-drone searcher's pairs) also dropped a good 5-drone edge (yaw error 0.86 -> 1.20 deg): a bound
-# that scales with the swarm is the next step.
-MAX_FALSE_ALARMS = 0.1
+# the pairs a searcher tests. At 1.0 one 50-drone run accepted a 7-inlier edge that chance explains
+# 0.64 times and put an origin 162 degrees off; at 0.1 another accepted a 17-inlier edge at 0.086 and
+# turned 12 origins 73 degrees. Rebuilt offline from fifteen 50-drone runs' records
+# (tools/eval_run_merge.py), 0.05 against 0.1: no frame off by over 2.6 deg (one run had 77 deg),
+# 26 frames off by over 5 deg or 10 m against 36, 742 origins aligned against 743; six 5-, 10- and
+# 25-drone runs unchanged (0.01 put a 5-drone origin 1.5 deg off instead of 0.6).
+MAX_FALSE_ALARMS = 0.05
 
 
 def mapping_params(section: object) -> MappingParams:
