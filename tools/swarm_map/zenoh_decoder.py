@@ -29,28 +29,27 @@ def decode(key: str, value: bytes) -> str:
     a batch (an lms key) gives a line per record, each as if it had come alone on its lm key."""
     swarm_key, key_error = key_from_environment()
     lines = []
-    for record_key, record in _records(str(key), value):
-        try:
-            fields = describe(record_key, record, swarm_key)
-        except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
-            fields = {"key": record_key, "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}
+    for fields in _described(str(key), value, swarm_key):
         if key_error:
             fields["key_error"] = key_error
         lines.append(json.dumps(fields, separators=(",", ":"), ensure_ascii=True))
     return "\n".join(lines)
 
 
-def _records(key: str, value: object) -> list[tuple[str, object]]:
-    """A batch's records on their own lm keys; any other sample, or a malformed batch, as it came."""
+def _described(key: str, value: object, swarm_key: bytes | None) -> list[dict[str, Any]]:
+    """`describe` of the sample, or of each record of a batch on its own lm key; never raises."""
     try:
-        parsed = parse_key(key)
-        if parsed.kind is not KeyKind.BATCH or parsed.seq is None or not isinstance(value, (bytes, bytearray)):
-            return [(key, value)]
-        records = decode_batch(bytes(value), parsed.seq)
-    except ProtocolError:
-        return [(key, value)]
-    return [(build_key(ParsedKey(parsed.swarm, KeyKind.LANDMARK, parsed.agent, seq)), payload)
-            for seq, payload in records]
+        batch = _batch_key(key)
+        if batch is None or batch.seq is None or not isinstance(value, (bytes, bytearray, memoryview)):
+            return [describe(key, value, swarm_key)]  # type: ignore[arg-type]
+        try:
+            records = decode_batch(bytes(value), batch.seq)
+        except ProtocolError as error:
+            return [{"key": key, "bytes": len(value), "verified": False, "error": str(error)}]
+        return [describe(build_key(ParsedKey(batch.swarm, KeyKind.LANDMARK, batch.agent, seq)), payload, swarm_key)
+                for seq, payload in records]
+    except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
+        return [{"key": key, "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}]
 
 
 def key_from_environment() -> tuple[bytes | None, str | None]:
@@ -77,9 +76,6 @@ def describe(key: str, value: bytes, swarm_key: bytes | None) -> dict[str, Any]:
     if data[:1] == b"{":
         return head | _describe_json(data)
     try:
-        batch = _batch_key(key)
-        if batch is not None:  # _records passed it on whole: it did not decode as a batch
-            decode_batch(data, batch.seq or 0)
         return head | _describe_envelope(key, data, swarm_key)
     except ProtocolError as error:
         return head | {"verified": False, "error": str(error)}
