@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import random
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
 
 from drone_agent.gossip import GossipConfig, GossipCore, TrickleParams
 from drone_agent.runtime.gossip_driver import BATCH_BYTES, GossipDriver
@@ -68,11 +69,18 @@ async def until(predicate: Callable[[], bool], attempts: int = 1000) -> bool:
     return predicate()
 
 
+@asynccontextmanager
+async def two_peers() -> AsyncIterator[tuple[int, Agent, Agent]]:
+    """g0 (on the seed port) and g1 (connected to it), once each has heard of the other; and the seed."""
+    seed = free_port()
+    with Agent("g0", seed, None, {}) as g0, Agent("g1", free_port(), seed, {}) as g1:
+        assert await until(lambda: "g1" in g0.driver.core.peers and "g0" in g1.driver.core.peers)
+        yield seed, g0, g1
+
+
 def test_a_late_joiner_and_a_restarted_agent_catch_up_through_digests_and_directed_syncs() -> None:
     async def main() -> None:
-        seed = free_port()
-        with Agent("g0", seed, None, {}) as g0, Agent("g1", free_port(), seed, {}) as g1:
-            assert await until(lambda: "g1" in g0.driver.core.peers and "g0" in g1.driver.core.peers)
+        async with two_peers() as (seed, g0, g1):
             for seq in range(4):
                 g0.make(seq)
                 g1.make(seq)
@@ -95,9 +103,7 @@ def test_a_late_joiner_and_a_restarted_agent_catch_up_through_digests_and_direct
 
 def test_records_made_in_one_turn_go_out_as_batches_and_a_lone_record_on_its_own_key() -> None:
     async def main() -> None:
-        seed = free_port()
-        with Agent("g0", seed, None, {}) as g0, Agent("g1", free_port(), seed, {}) as g1:
-            assert await until(lambda: "g1" in g0.driver.core.peers and "g0" in g1.driver.core.peers)
+        async with two_peers() as (_, g0, g1):
             for seq in range(5):
                 g0.make(seq)
             assert await until(lambda: len(g1.state) == 5)
