@@ -5,10 +5,10 @@ landmarks (alone or in batches, each record handed over as if it came alone) and
 liveliness token and subscriber, and the queryables the agent serves; it puts, and gets with
 callbacks: a get holds no thread while it waits (queries that held the loop's worker threads kept
 50 agents' state commits and catch-ups waiting for one another), and replies still reach this
-process's own queryables. Zenoh callbacks only append to a bounded inbox
-(queries ahead of samples) and wake the loop once per batch. Payloads stay opaque bytes: an injected
-`decode(key, payload)` judges them, and what it rejects is counted per reason and per peer and
-logged at most once per peer per minute, never raised.
+process's own queryables. Zenoh callbacks only append to a bounded inbox (queries ahead of samples)
+and wake the loop once per batch. Payloads stay opaque bytes: an injected `decode(key, payload)`
+judges them, and what it rejects is counted per reason and per peer and logged at most once per
+peer per minute, never raised.
 """
 from __future__ import annotations
 
