@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drone_agent.mapping.frame_graph import Edge, place_origins, spanning_tree
+from drone_agent.mapping.frame_graph import Edge, bridges, place_origins, spanning_tree
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
 
@@ -49,3 +49,18 @@ def test_disconnected_components_keep_their_own_reference() -> None:
 def test_edges_must_be_ordered() -> None:
     with pytest.raises(ValueError):
         Edge("b", "a", 5, RigidTransform.identity())
+
+
+def test_weak_edges_join_the_tree_only_where_no_strong_edge_does() -> None:
+    """A weak edge with more inliers still loses to a strong one that joins the same two sides."""
+    edges = [Edge("a", "b", 50, RigidTransform.identity(), weak=True), Edge("a", "c", 10, RigidTransform.identity()),
+             Edge("b", "c", 10, RigidTransform.identity()), Edge("c", "d", 90, RigidTransform.identity(), weak=True)]
+    tree = {(e.a, e.b) for e in spanning_tree("abcd", edges)}
+    assert tree == {("a", "c"), ("b", "c"), ("c", "d")}
+
+
+def test_bridges_are_the_weak_edges_on_no_loop() -> None:
+    edges = [Edge("a", "b", 5, RigidTransform.identity(), weak=True), Edge("b", "c", 5, RigidTransform.identity()),
+             Edge("a", "c", 5, RigidTransform.identity(), weak=True), Edge("c", "d", 5, RigidTransform.identity(), weak=True),
+             Edge("d", "e", 5, RigidTransform.identity())]
+    assert [(e.a, e.b) for e in bridges("abcde", edges)] == [("c", "d")]

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from drone_agent.mapping.alignment import Model
+from drone_agent.mapping.alignment import Model, spread_batch
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.ransac import (
     DEGENERATE,
@@ -19,6 +20,7 @@ from drone_agent.mapping.ransac import (
     false_alarms,
     robust_align,
     squared_bound,
+    yaw_sigma_deg,
 )
 from drone_agent.mapping.synthetic import random_pose
 from drone_agent.mapping.transform import RigidTransform
@@ -216,6 +218,23 @@ def test_matches_bunched_in_a_corner_pin_no_heading_and_are_refused() -> None:
         result = robust_align(a, b, params, np.random.default_rng(0))
         assert result.accepted is accepted
         assert result.reason == ("accepted" if accepted else "ill_conditioned")
+
+
+def test_a_loose_heading_within_the_weak_bound_is_accepted_as_weak() -> None:
+    """The same corner as above: refused at 1 deg, accepted as weak when the weak bound covers its
+    yaw sigma, and refused again when the weak bound is below it."""
+    rng = np.random.default_rng(31)
+    truth = random_pose(rng, 300.0)
+    a = np.column_stack([rng.uniform(0, 12, (12, 2)), np.zeros(12)])
+    b = truth.apply(a) + np.column_stack([rng.normal(0, 0.4, (12, 2)), np.zeros(12)])
+    strict = MappingParams(max_yaw_sigma_deg=1.0, inlier_threshold_m=1.5)
+    found = robust_align(a, b, strict, np.random.default_rng(0))
+    sigma = yaw_sigma_deg(found.rms_m, float(spread_batch(Model.YAW4, b[found.inlier_mask][None])[0]), found.inliers)
+    assert found.reason == "ill_conditioned" and sigma > 1.0
+    for weak, reason in ((sigma * 1.01, "weak"), (sigma * 0.99, "ill_conditioned")):
+        result = robust_align(a, b, replace(strict, weak_yaw_sigma_deg=weak), np.random.default_rng(0))
+        assert result.reason == reason and result.accepted is (reason == "weak")
+        assert (result.transform is not None) is result.accepted
 
 
 def test_false_alarms_from_the_table_equal_the_term_by_term_sum_exactly() -> None:

@@ -6,7 +6,15 @@ import math
 import numpy as np
 
 from drone_agent.mapping.frame_graph import Edge, place_origins
-from drone_agent.mapping.refine import EdgeMatches, _Matches, _normal_equations, _world, place_and_refine
+from drone_agent.mapping.refine import (
+    INCONSISTENT,
+    UNCORROBORATED,
+    EdgeMatches,
+    _Matches,
+    _normal_equations,
+    _world,
+    place_and_refine,
+)
 from drone_agent.mapping.transform import RigidTransform
 
 TRUTH = {"a": RigidTransform.identity(), "b": RigidTransform.from_yaw(0.7, np.array([120.0, -40.0, 0.0])),
@@ -55,8 +63,25 @@ def test_a_tree_keeps_its_frames_and_an_irreconcilable_pair_is_dropped() -> None
     wrong = Edge("a", "c", 60, b_from_a("a", "c", shift=60.0))
     found[("a", "c")] = matches(rng, "a", "c", 0.5, shift=60.0)
     frames, dropped = place_and_refine("abc", chain + [wrong], found, tolerance_m=8.0)
-    assert dropped == [("a", "c")]
+    assert dropped == [(("a", "c"), INCONSISTENT)]
     assert errors(frames, "c")[1] < 1.0
+
+
+def test_a_weak_pair_stays_only_on_a_loop_that_checks_it() -> None:
+    """Alone, a weak pair (a loose heading) is dropped and its origin left out; where another pair
+    closes a loop through it, the joint fit checks it and it places its origin."""
+    rng = np.random.default_rng(4)
+    strong = Edge("a", "b", 40, b_from_a("a", "b"))
+    weak_bc = Edge("b", "c", 40, b_from_a("b", "c", 2.0), weak=True)
+    found = {(e.a, e.b): matches(rng, e.a, e.b, 0.5) for e in (strong, weak_bc)}
+    frames, dropped = place_and_refine("abc", [strong, weak_bc], found, tolerance_m=8.0)
+    assert dropped == [(("b", "c"), UNCORROBORATED)]
+    assert frames["c"].root == "c" and frames["b"].root == "a"
+    weak_ac = Edge("a", "c", 30, b_from_a("a", "c", -2.0), weak=True)
+    found[("a", "c")] = matches(rng, "a", "c", 0.5)
+    frames, dropped = place_and_refine("abc", [strong, weak_bc, weak_ac], found, tolerance_m=8.0)
+    assert dropped == [] and frames["c"].root == "a"
+    assert errors(frames, "c")[0] < 0.2 and errors(frames, "c")[1] < 1.0
 
 
 def test_other_places_among_a_pairs_inliers_do_not_pull_the_frames() -> None:

@@ -1,12 +1,13 @@
 """Origins as a graph of accepted pairwise transforms: strongest chains place every origin in one frame.
 
-Per connected component, a maximum-weight spanning tree (weight = inliers, ties broken by ids) is
-walked from the component's smallest origin id, composing transforms along the tree.
+Per connected component, a maximum-weight spanning tree (weight = inliers, ties broken by ids; weak
+edges only where no other edge joins the two sides) is walked from the component's smallest origin id,
+composing transforms along the tree.
 """
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from drone_agent.mapping.transform import RigidTransform
@@ -15,12 +16,16 @@ from drone_agent.mapping.union_find import UnionFind
 
 @dataclass(frozen=True)
 class Edge:
-    """An accepted alignment between origins a < b: points of a map into b's frame by `b_from_a`."""
+    """An accepted alignment between origins a < b: points of a map into b's frame by `b_from_a`.
+
+    A weak edge pins the heading down loosely (its matches lie along a line, such as a shared edge of
+    two areas): it is trusted only on a loop of accepted edges (see bridges)."""
 
     a: str
     b: str
     weight: int
     b_from_a: RigidTransform
+    weak: bool = False
 
     def __post_init__(self) -> None:
         if not self.a < self.b:
@@ -38,13 +43,29 @@ class OriginFrame:
 
 
 def spanning_tree(origins: Iterable[str], edges: Iterable[Edge]) -> list[Edge]:
-    """Kruskal on weights, highest first; equal weights are taken in (a, b) order."""
+    """Kruskal: strong edges before weak ones, each by weight, highest first; equal weights in (a, b) order."""
     sets: UnionFind[str] = UnionFind(origins)
     tree = []
-    for edge in sorted(edges, key=lambda e: (-e.weight, e.a, e.b)):
+    for edge in sorted(edges, key=lambda e: (e.weak, -e.weight, e.a, e.b)):
         if sets.union(edge.a, edge.b):
             tree.append(edge)
     return tree
+
+
+def bridges(origins: Iterable[str], edges: Sequence[Edge]) -> list[Edge]:
+    """The weak edges on no loop: without one of them, its two origins would not be joined at all."""
+    names = sorted(set(origins))
+    found = []
+    for edge in edges:
+        if not edge.weak:
+            continue
+        sets: UnionFind[str] = UnionFind(names)
+        for other in edges:
+            if other is not edge:
+                sets.union(other.a, other.b)
+        if sets.find(edge.a) != sets.find(edge.b):
+            found.append(edge)
+    return found
 
 
 def place_origins(origins: Iterable[str], edges: Iterable[Edge]) -> dict[str, OriginFrame]:

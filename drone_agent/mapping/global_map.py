@@ -37,12 +37,11 @@ from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hi
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.matching import Candidates, candidates_from_scores
 from drone_agent.mapping.params import MappingParams
-from drone_agent.mapping.ransac import AlignmentResult, robust_align
-from drone_agent.mapping.refine import EdgeMatches, place_and_refine
+from drone_agent.mapping.ransac import WEAK, AlignmentResult, robust_align
+from drone_agent.mapping.refine import Dropped, EdgeMatches, place_and_refine
 from drone_agent.mapping.transform import RigidTransform
 
 ENCODING_VERSION = 2  # 2: landmarks as int64 columns after the JSON header
-INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 MM = 1000.0
 MICRO = 1_000_000.0
 
@@ -238,7 +237,7 @@ class GlobalMapBuilder:
         self._dirty: set[str] = set()
         self._pairs: dict[tuple[str, str], PairOutcome] = {}
         self._built: GlobalMap | None = None
-        self._placement: tuple[bytes, dict[str, OriginFrame], list[tuple[str, str]]] | None = None
+        self._placement: tuple[bytes, dict[str, OriginFrame], Dropped] | None = None
         self.duplicates = 0
         self.conflicts = 0
         self.pairs_recomputed = 0
@@ -396,11 +395,11 @@ class GlobalMapBuilder:
 
     def _assemble(self, names: list[str]) -> GlobalMap:
         pairs = {key: outcome.stats for key, outcome in sorted(self._pairs.items())}
-        edges = [Edge(s.a, s.b, s.inliers, s.b_from_a) for s in pairs.values()
+        edges = [Edge(s.a, s.b, s.inliers, s.b_from_a, s.reason == WEAK) for s in pairs.values()
                  if s.accepted and s.b_from_a is not None]
         frames, dropped = self._placed(names, edges)
-        for key in dropped:
-            pairs[key] = replace(pairs[key], accepted=False, reason=INCONSISTENT)
+        for key, reason in dropped:
+            pairs[key] = replace(pairs[key], accepted=False, reason=reason)
         placed = {name: PlacedOrigin(frames[name].root, self._origin_sets[name].seqs,
                                      frames[name].root_from_origin.apply(self._origin_sets[name].positions))
                   for name in names}
@@ -412,7 +411,7 @@ class GlobalMapBuilder:
         return GlobalMap(frames, fused, pairs, digest, canonical)
 
 
-    def _placed(self, names: list[str], edges: list[Edge]) -> tuple[dict[str, OriginFrame], list[tuple[str, str]]]:
+    def _placed(self, names: list[str], edges: list[Edge]) -> tuple[dict[str, OriginFrame], Dropped]:
         """place_and_refine, reused while the origins and the accepted pairs' inliers and transforms are
         unchanged (two hints can end on the same inliers from different fits: the mask alone is not enough)."""
         digest = hashlib.blake2b("\x00".join(names).encode(), digest_size=16)
@@ -420,7 +419,8 @@ class GlobalMapBuilder:
             outcome = self._pairs[(edge.a, edge.b)]
             digest.update(f"{edge.a}\x00{edge.b}\x00".encode() + outcome.candidate_key
                           + np.packbits(outcome.inlier_mask).tobytes()
-                          + edge.b_from_a.rotation.tobytes() + edge.b_from_a.translation.tobytes())
+                          + edge.b_from_a.rotation.tobytes() + edge.b_from_a.translation.tobytes()
+                          + bytes([edge.weak]))
         key = digest.digest()
         if self._placement is None or self._placement[0] != key:
             matches = {(e.a, e.b): self._edge_matches(self._pairs[(e.a, e.b)].inliers) for e in edges}

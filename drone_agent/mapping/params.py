@@ -18,7 +18,8 @@ class MappingParams:
     max_false_alarms bounds how many transforms as well supported as the one found chance alone would
     yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
     max_yaw_sigma_deg refuses pairs whose matches pin the heading down too loosely (a shared corner);
-    math.inf (the default) leaves it to the other tests.
+    math.inf (the default) leaves it to the other tests. Up to weak_yaw_sigma_deg (if set) such a pair
+    is accepted as weak instead: it stays in the map only where accepted pairs close a loop through it.
     max_landmarks_per_origin caps what one (possibly hostile) origin can cost: its lowest seqs are used.
     """
 
@@ -34,6 +35,7 @@ class MappingParams:
     fusion_radius_m: float = 3.0
     max_false_alarms: float = 1.0
     max_yaw_sigma_deg: float = math.inf
+    weak_yaw_sigma_deg: float | None = None
     max_landmarks_per_origin: int = 5000
 
     def __post_init__(self) -> None:
@@ -51,5 +53,8 @@ class MappingParams:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
         if not self.max_yaw_sigma_deg > 0:
             raise ValueError(f"max_yaw_sigma_deg must be > 0 (math.inf disables), got {self.max_yaw_sigma_deg}")
+        if self.weak_yaw_sigma_deg is not None and not self.weak_yaw_sigma_deg >= self.max_yaw_sigma_deg:
+            raise ValueError(f"weak_yaw_sigma_deg must be >= max_yaw_sigma_deg ({self.max_yaw_sigma_deg}), "
+                             f"got {self.weak_yaw_sigma_deg}")
         if not self.max_false_alarms > 0:
             raise ValueError(f"max_false_alarms must be > 0 (math.inf disables), got {self.max_false_alarms}")

@@ -30,6 +30,7 @@ TOO_FEW_INLIERS = "too_few_inliers"
 NOT_SIGNIFICANT = "not_significant"
 ILL_CONDITIONED = "ill_conditioned"
 ACCEPTED = "accepted"
+WEAK = "weak"  # accepted, but its heading is loose: the map keeps it only where a loop corroborates it
 
 DISTANCE_BLOCK = 256  # rows of candidate distances computed at once (float64 scratch: 2 x 256 x n)
 
@@ -309,7 +310,10 @@ def accept_inliers(a: np.ndarray, b: np.ndarray, inliers: np.ndarray, params: Ma
         return _rejected(DEGENERATE, n, support, rms, alarms, inliers)
     if alarms > params.max_false_alarms:
         return _rejected(NOT_SIGNIFICANT, n, support, rms, alarms, inliers)
-    if yaw_sigma_deg(rms, spread_b, support) > params.max_yaw_sigma_deg:
+    sigma = yaw_sigma_deg(rms, spread_b, support)
+    weak = params.weak_yaw_sigma_deg
+    if sigma > params.max_yaw_sigma_deg and (weak is None or sigma > weak):
         return _rejected(ILL_CONDITIONED, n, support, rms, alarms, inliers)
     transform = RigidTransform(rotation[0], translation[0])
-    return AlignmentResult(True, ACCEPTED, n, support, rms, transform, inliers, alarms)
+    reason = ACCEPTED if sigma <= params.max_yaw_sigma_deg else WEAK
+    return AlignmentResult(True, reason, n, support, rms, transform, inliers, alarms)

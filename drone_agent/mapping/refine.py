@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_agent.mapping.frame_graph import Edge, OriginFrame, place_origins
+from drone_agent.mapping.frame_graph import Edge, OriginFrame, bridges, place_origins
 from drone_agent.mapping.transform import RigidTransform, yaw_rotation
 
 GAUSS_NEWTON_ROUNDS = 20
@@ -28,6 +28,9 @@ GAUSS_NEWTON_ROUNDS = 20
 # 31 -> 27 and the median yaw error lower in six (the worst frame's moved either way). 4 m and 2 m
 # did about as well; 3 m is the middle.
 ROBUST_SCALE_M = 3.0
+INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
+UNCORROBORATED = "uncorroborated"  # weak, and on no loop of accepted pairs that could check it
+Dropped = list[tuple[tuple[str, str], str]]
 
 
 @dataclass(frozen=True)
@@ -171,17 +174,21 @@ def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: S
 
 
 def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mapping[tuple[str, str], EdgeMatches],
-                     tolerance_m: float) -> tuple[dict[str, OriginFrame], list[tuple[str, str]]]:
+                     tolerance_m: float) -> tuple[dict[str, OriginFrame], Dropped]:
     """Frames along the strongest chains, refined jointly where accepted pairs close loops.
 
-    A pair whose RMS under the joint fit exceeds `tolerance_m` cannot be reconciled with the others:
-    the worst such pair is dropped, the origins are placed again without it, and so on. Once every pair
-    is reconciled, the frames are refitted robustly. Components whose edges form a tree keep the
-    tree's frames. Returns the frames and the dropped pairs, in order.
+    A weak pair on no loop is dropped first (UNCORROBORATED). A pair whose RMS under the joint fit
+    exceeds `tolerance_m` cannot be reconciled with the others: the worst such pair is dropped
+    (INCONSISTENT), the origins are placed again without it, and so on. Once every pair is reconciled,
+    the frames are refitted robustly. Components whose edges form a tree keep the tree's frames.
+    Returns the frames and the dropped pairs with their reasons, in order.
     """
     kept = sorted(edges, key=lambda e: (e.a, e.b))
-    dropped: list[tuple[str, str]] = []
+    dropped: Dropped = []
     while True:
+        lone = {(e.a, e.b) for e in bridges(names, kept)}
+        dropped.extend((pair, UNCORROBORATED) for pair in sorted(lone))
+        kept = [e for e in kept if (e.a, e.b) not in lone]
         frames = place_origins(names, kept)
         members: dict[str, list[str]] = {}
         for name in sorted(frames):
@@ -202,5 +209,5 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
             for group, inside in loops:
                 frames.update(_refined(frames, group, inside, ROBUST_SCALE_M)[0])
             return frames, dropped
-        dropped.append((worst[1], worst[2]))
+        dropped.append(((worst[1], worst[2]), INCONSISTENT))
         kept = [e for e in kept if (e.a, e.b) != (worst[1], worst[2])]
