@@ -31,6 +31,13 @@ Matches = tuple[tuple[int, int], ...]
 # 26 frames off by over 5 deg or 10 m against 36, 742 origins aligned against 743; six 5-, 10- and
 # 25-drone runs unchanged (0.01 put a 5-drone origin 1.5 deg off instead of 0.6).
 MAX_FALSE_ALARMS = 0.05
+# Pairs whose matches pin the heading to 1-1.5 deg (the strip two neighbours share) are weak: kept
+# only on a loop of accepted pairs that checks them. Rebuilt offline from fifteen runs' records (every
+# pair searched, tools/eval_run_merge.py's way), against refusing them: frames off by over 5 deg or
+# 10 m 35 -> 8, origins aligned 587 -> 614 (most in two runs cut short), the worst frame's
+# translation lower in 12 runs and 0.1 m higher in one. Accepting them outright instead put 20
+# frames wrong in one cut-short run (9 refused, 3 weak); a weak band up to 2 deg, 13.
+WEAK_YAW_SIGMA_DEG = 1.5
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -38,12 +45,14 @@ def mapping_params(section: object) -> MappingParams:
 
     Candidates are every landmark's best match either way (not mutual-best), and a pair whose yaw its
     matches pin down to no better than 1 degree (a shared corner) is refused: on the simulator that
-    aligned every origin with no wrong transform (tools/eval_sim_merge.py). See MAX_FALSE_ALARMS.
+    aligned every origin with no wrong transform (tools/eval_sim_merge.py); up to WEAK_YAW_SIGMA_DEG it
+    is weak instead. See MAX_FALSE_ALARMS.
     """
     return MappingParams(
         model=Model.YAW4 if getattr(section, "model") == "4dof" else Model.RIGID6,
         mutual=False,
         max_yaw_sigma_deg=1.0,
+        weak_yaw_sigma_deg=WEAK_YAW_SIGMA_DEG,
         max_false_alarms=MAX_FALSE_ALARMS,
         min_correlation=getattr(section, "match_threshold"),
         min_inliers=getattr(section, "min_inliers"),
