@@ -60,7 +60,6 @@ def test_weak_edges_join_the_tree_only_where_no_strong_edge_does() -> None:
 
 
 def test_bridges_are_the_weak_edges_on_no_loop() -> None:
-    edges = [Edge("a", "b", 5, RigidTransform.identity(), weak=True), Edge("b", "c", 5, RigidTransform.identity()),
-             Edge("a", "c", 5, RigidTransform.identity(), weak=True), Edge("c", "d", 5, RigidTransform.identity(), weak=True),
-             Edge("d", "e", 5, RigidTransform.identity())]
+    joins = [("a", "b", True), ("b", "c", False), ("a", "c", True), ("c", "d", True), ("d", "e", False)]
+    edges = [Edge(a, b, 5, RigidTransform.identity(), weak=weak) for a, b, weak in joins]
     assert [(e.a, e.b) for e in bridges("abcde", edges)] == [("c", "d")]

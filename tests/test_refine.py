@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -18,13 +19,22 @@ from drone_agent.mapping.refine import (
 from drone_agent.mapping.transform import RigidTransform
 
 TRUTH = {"a": RigidTransform.identity(), "b": RigidTransform.from_yaw(0.7, np.array([120.0, -40.0, 0.0])),
-         "c": RigidTransform.from_yaw(-1.9, np.array([-60.0, 210.0, 0.0]))}  # origin_from_world
+         "c": RigidTransform.from_yaw(-1.9, np.array([-60.0, 210.0, 0.0])),
+         "d": RigidTransform.from_yaw(2.4, np.array([200.0, 90.0, 0.0]))}  # origin_from_world
 
 
-def matches(rng: np.random.Generator, a: str, b: str, noise_m: float, shift: float = 0.0) -> EdgeMatches:
-    world = np.column_stack([rng.uniform(0, 200, (40, 2)), np.zeros(40)])
-    seen_b = world + np.array([shift, 0.0, 0.0]) + np.column_stack([rng.normal(0, noise_m, (40, 2)), np.zeros(40)])
+def matches(rng: np.random.Generator, a: str, b: str, noise_m: float, shift: float = 0.0, count: int = 40
+            ) -> EdgeMatches:
+    world = np.column_stack([rng.uniform(0, 200, (count, 2)), np.zeros(count)])
+    seen_b = world + np.array([shift, 0.0, 0.0]) + np.column_stack([rng.normal(0, noise_m, (count, 2)),
+                                                                     np.zeros(count)])
     return EdgeMatches(a, b, TRUTH[a].apply(world), TRUTH[b].apply(seen_b))
+
+
+def wrong_matches(rng: np.random.Generator, a: str, b: str, wrong: RigidTransform, count: int) -> EdgeMatches:
+    """Matches that agree with `wrong` (b_from_a) instead of the truth: another place that looks alike."""
+    points_a = TRUTH[a].apply(np.column_stack([rng.uniform(0, 200, (count, 2)), np.zeros(count)]))
+    return EdgeMatches(a, b, points_a, wrong.apply(points_a))
 
 
 def b_from_a(a: str, b: str, yaw_error_deg: float = 0.0, shift: float = 0.0) -> RigidTransform:
@@ -65,6 +75,22 @@ def test_a_tree_keeps_its_frames_and_an_irreconcilable_pair_is_dropped() -> None
     frames, dropped = place_and_refine("abc", chain + [wrong], found, tolerance_m=8.0)
     assert dropped == [(("a", "c"), INCONSISTENT)]
     assert errors(frames, "c")[1] < 1.0
+
+
+def test_a_pair_hundreds_of_metres_off_is_the_one_dropped_not_the_right_ones_it_drags() -> None:
+    """Two origins (c, d) joined to two others by two right pairs and one wrong one (77 deg and 500 m
+    off, as a look-alike place gives; a 50-drone run's case, inliers as there): the wrong one is
+    dropped and c and d are placed right. Plain least squares dropped the right pairs instead."""
+    rng = np.random.default_rng(6)
+    right = [Edge("a", "b", 60, b_from_a("a", "b")), Edge("c", "d", 41, b_from_a("c", "d")),
+             Edge("a", "c", 35, b_from_a("a", "c")), Edge("b", "c", 29, b_from_a("b", "c"))]
+    found = {(e.a, e.b): matches(rng, e.a, e.b, 2.0, count=e.weight) for e in right}
+    off = RigidTransform.from_yaw(math.radians(77.0), np.array([500.0, 40.0, 0.0])).compose(b_from_a("b", "d"))
+    found[("b", "d")] = wrong_matches(rng, "b", "d", off, count=21)
+    frames, dropped = place_and_refine("abcd", right + [Edge("b", "d", 21, off)], found, tolerance_m=8.0)
+    assert dropped == [(("b", "d"), INCONSISTENT)]
+    for name in "bcd":
+        assert errors(frames, name)[0] < 0.5 and errors(frames, name)[1] < 2.0, name
 
 
 def test_a_weak_pair_stays_only_on_a_loop_that_checks_it() -> None:
@@ -130,3 +156,23 @@ def test_the_normal_equations_are_those_of_the_whole_jacobian() -> None:
     expected = whole.T @ (w[:, None] * whole)
     assert np.allclose(normal.transpose(0, 2, 1, 3).reshape(9, 9), expected)
     assert np.allclose(gradient.reshape(-1), whole.T @ (w * residual.reshape(-1)))
+
+
+def test_a_recorded_pair_565_m_off_is_dropped_not_the_three_right_pairs_it_dragged() -> None:
+    """Every accepted pair of a 50-drone run (tests/data/refine_gross_pair.npz: ids, inliers, transforms
+    and inlier matches to 0.1 m), one of them a look-alike 76 deg and 565 m off: plain least squares
+    gave it a smaller RMS than three right pairs, which were dropped in its place."""
+    data = np.load(Path(__file__).parent / "data" / "refine_gross_pair.npz")
+    ends = np.cumsum(data["counts"])
+    edges, found = [], {}
+    for k, (a, b) in enumerate(zip(data["a"].tolist(), data["b"].tolist())):
+        yaw, *translation = data["poses"][k]
+        edges.append(Edge(a, b, int(data["weights"][k]), RigidTransform.from_yaw(float(yaw), np.array(translation)),
+                          bool(data["weak"][k])))
+        rows = slice(int(ends[k] - data["counts"][k]), int(ends[k]))
+        found[(a, b)] = EdgeMatches(a, b, *(np.column_stack([data[side][rows] / 10.0, np.zeros(data["counts"][k])])
+                                            for side in ("points_a", "points_b")))
+    names = sorted({e.a for e in edges} | {e.b for e in edges})
+    frames, dropped = place_and_refine(names, edges, found, tolerance_m=8.0)
+    assert dropped == [(("d006", "d048"), INCONSISTENT)]
+    assert {frames[name].root for name in names} == {"d000"}

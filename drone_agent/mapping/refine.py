@@ -3,13 +3,13 @@
 The spanning tree places each origin through one chain, so chain errors add up; where accepted pairs
 close loops, a least-squares fit of all frames to all inlier matches at once spreads them out. A pair
 that the joint fit cannot reconcile with the others (a wrong transform that passed its own test) is
-dropped, worst first, and the fit is redone without it. Pure and deterministic: sorted inputs only.
+dropped, worst first, and the fit is redone without it; so is a weak pair on no loop, which nothing
+could check. Pure and deterministic: sorted inputs only.
 
-Which pairs to drop is decided by plain least squares, which spreads a wrong pair's pull over the
-others so that the wrong one stands out. The frames returned are then refitted robustly (iteratively
-reweighted, Cauchy weights of scale ROBUST_SCALE_M): two drones' landmarks of one place sit a few
-metres apart, and a fifth of the inliers an 8 m threshold admits are not the same place at all;
-plain least squares let those pull the frames' yaw.
+The frames are fitted robustly (iteratively reweighted, Cauchy weights narrowing to ROBUST_SCALE_M):
+two drones' landmarks of one place sit a few metres apart, and a fifth of the inliers an 8 m
+threshold admits are not the same place at all; plain least squares let those pull the frames' yaw.
+Which pairs to drop is decided by both fits (see GROSS_FACTOR).
 """
 from __future__ import annotations
 
@@ -28,6 +28,17 @@ GAUSS_NEWTON_ROUNDS = 20
 # 31 -> 27 and the median yaw error lower in six (the worst frame's moved either way). 4 m and 2 m
 # did about as well; 3 m is the middle.
 ROBUST_SCALE_M = 3.0
+# The robust fit starts from plain least squares (every pair pulls) and narrows to ROBUST_SCALE_M
+# (graduated non-convexity): started at 3 m from the chains' frames, a wrong pair in the spanning tree
+# would hold its origin where it put it and the right pairs would look wrong; each narrowing lets the
+# pairs that agree take over.
+NARROWING_SCALES_M = (300.0, 100.0, 30.0, 10.0, ROBUST_SCALE_M)
+NARROWING_ROUNDS = 3  # per scale before the last: enough to change basins, not to converge
+# A pair this many tolerances off under the robust fit is wrong whatever plain least squares says:
+# they spread a wrong pair's pull over the right ones, and in one 50-drone run a pair 565 m off came
+# out with a smaller RMS than three right pairs it had dragged along. Below it, plain least squares
+# decide (the robust fit leaves a right pair in tension more than the tolerance off).
+GROSS_FACTOR = 3.0
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 UNCORROBORATED = "uncorroborated"  # weak, and on no loop of accepted pairs that could check it
 Dropped = list[tuple[tuple[str, str], str]]
@@ -120,14 +131,14 @@ def _normal_equations(stack: _Matches, residual: np.ndarray, weight: np.ndarray,
 
 
 def _solve(state: np.ndarray, slot: Mapping[str, int], edges: Sequence[EdgeMatches],
-           scale_m: float | None = None) -> np.ndarray:
+           scale_m: float | None, rounds: int = GAUSS_NEWTON_ROUNDS) -> np.ndarray:
     """Gauss-Newton on (yaw, x, y) of every origin but the root (slot 0 stays put). With `scale_m`,
     each round weighs every match by 1 / (1 + (r / scale_m)^2) at its current gap r."""
     if not any(edge.points_a.shape[0] for edge in edges):
         return state  # nothing to fit: the frames stay where the chains put them
     stack = _Matches.of(slot, edges)
     unknowns = 3 * (state.shape[0] - 1)
-    for _ in range(GAUSS_NEWTON_ROUNDS):
+    for _ in range(rounds):
         residual = _world(state, stack.slot_a, stack.points_a) - _world(state, stack.slot_b, stack.points_b)
         weight = (np.ones(residual.shape[0]) if scale_m is None
                   else 1.0 / (1.0 + np.sum(residual ** 2, axis=1) / scale_m ** 2))
@@ -157,13 +168,16 @@ def edge_rms(state: np.ndarray, slot: Mapping[str, int], edge: EdgeMatches) -> f
 
 
 def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: Sequence[EdgeMatches],
-             scale_m: float | None = None) -> tuple[dict[str, OriginFrame], list[float]]:
-    """One component's frames fitted to all its edges at once (robustly with `scale_m`), and each edge's
-    RMS under that fit."""
+             scales: Sequence[float | None]) -> tuple[dict[str, OriginFrame], list[float]]:
+    """One component's frames fitted to all its edges at once, starting from `frames`, a fit
+    per scale in turn (None: plain least squares; NARROWING_ROUNDS at each but the last), and each
+    edge's RMS under the last fit."""
     names = sorted(members)
     slot = {name: i for i, name in enumerate(names)}
-    initial = np.array([_yaw_and_xy(frames[name].root_from_origin) for name in names])
-    state = _solve(initial, slot, edges, scale_m)
+    state = np.array([_yaw_and_xy(frames[name].root_from_origin) for name in names])
+    for scale_m in scales[:-1]:
+        state = _solve(state, slot, edges, scale_m, NARROWING_ROUNDS)
+    state = _solve(state, slot, edges, scales[-1])
     refined = {}
     for name in names:
         yaw, x, y = state[slot[name]]
@@ -175,13 +189,13 @@ def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: S
 
 def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mapping[tuple[str, str], EdgeMatches],
                      tolerance_m: float) -> tuple[dict[str, OriginFrame], Dropped]:
-    """Frames along the strongest chains, refined jointly where accepted pairs close loops.
+    """Frames along the strongest chains, refined jointly (robustly) where accepted pairs close loops.
 
-    A weak pair on no loop is dropped first (UNCORROBORATED). A pair whose RMS under the joint fit
-    exceeds `tolerance_m` cannot be reconciled with the others: the worst such pair is dropped
-    (INCONSISTENT), the origins are placed again without it, and so on. Once every pair is reconciled,
-    the frames are refitted robustly. Components whose edges form a tree keep the tree's frames.
-    Returns the frames and the dropped pairs with their reasons, in order.
+    A weak pair on no loop is dropped first (UNCORROBORATED). Then the worst pair that cannot be
+    reconciled with the others (INCONSISTENT): one over GROSS_FACTOR tolerances off under the robust
+    fit, else one whose RMS under plain least squares (where the robust fit starts) exceeds
+    `tolerance_m`; the origins are placed again without it, and so on. Components whose edges form a
+    tree keep the tree's frames. Returns the frames and the dropped pairs with their reasons, in order.
     """
     kept = sorted(edges, key=lambda e: (e.a, e.b))
     dropped: Dropped = []
@@ -193,21 +207,30 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
         members: dict[str, list[str]] = {}
         for name in sorted(frames):
             members.setdefault(frames[name].root, []).append(name)
-        loops = []
-        worst: tuple[float, str, str] | None = None
+        gross: tuple[float, str, str] | None = None
+        loose: tuple[float, str, str] | None = None
+        refined: dict[str, OriginFrame] = {}
         for root, group in sorted(members.items()):
             inside = [matches[(e.a, e.b)] for e in kept if frames[e.a].root == root]
             if len(inside) < len(group):
                 continue
-            refined, errors = _refined(frames, group, inside)
-            frames.update(refined)
-            loops.append((group, inside))
-            for edge, error in zip(inside, errors):
-                if error > tolerance_m and (worst is None or error > worst[0]):
-                    worst = (error, edge.a, edge.b)
+            plain, plain_errors = _refined(frames, group, inside, (None,))
+            robust, robust_errors = _refined(plain, group, inside, NARROWING_SCALES_M)
+            refined.update(robust)
+            gross = _worst(gross, inside, robust_errors, GROSS_FACTOR * tolerance_m)
+            loose = _worst(loose, inside, plain_errors, tolerance_m)
+        worst = gross or loose
         if worst is None:
-            for group, inside in loops:
-                frames.update(_refined(frames, group, inside, ROBUST_SCALE_M)[0])
+            frames.update(refined)
             return frames, dropped
         dropped.append(((worst[1], worst[2]), INCONSISTENT))
         kept = [e for e in kept if (e.a, e.b) != (worst[1], worst[2])]
+
+
+def _worst(worst: tuple[float, str, str] | None, edges: Sequence[EdgeMatches], errors: Sequence[float],
+           bound: float) -> tuple[float, str, str] | None:
+    """The largest error over `bound` among `edges` and the worst so far, with its pair."""
+    for edge, error in zip(edges, errors):
+        if error > bound and (worst is None or error > worst[0]):
+            worst = (error, edge.a, edge.b)
+    return worst
