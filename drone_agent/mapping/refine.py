@@ -6,10 +6,11 @@ that the joint fit cannot reconcile with the others (a wrong transform that pass
 dropped, worst first, and the fit is redone without it; so is a weak pair on no loop, which nothing
 could check. Pure and deterministic: sorted inputs only.
 
-The frames are fitted robustly (iteratively reweighted, Cauchy weights narrowing to ROBUST_SCALE_M):
+Which pairs to drop is decided by plain least squares, which spreads a wrong pair's pull over the
+others so that the wrong one stands out, unless a pair is grossly off (see GROSS_FACTOR). The frames
+returned are then refitted robustly (iteratively reweighted, Cauchy weights of scale ROBUST_SCALE_M):
 two drones' landmarks of one place sit a few metres apart, and a fifth of the inliers an 8 m
 threshold admits are not the same place at all; plain least squares let those pull the frames' yaw.
-Which pairs to drop is decided by both fits (see GROSS_FACTOR).
 """
 from __future__ import annotations
 
@@ -28,17 +29,15 @@ GAUSS_NEWTON_ROUNDS = 20
 # 31 -> 27 and the median yaw error lower in six (the worst frame's moved either way). 4 m and 2 m
 # did about as well; 3 m is the middle.
 ROBUST_SCALE_M = 3.0
-# The robust fit starts from plain least squares (every pair pulls) and narrows to ROBUST_SCALE_M
-# (graduated non-convexity): started at 3 m from the chains' frames, a wrong pair in the spanning tree
-# would hold its origin where it put it and the right pairs would look wrong; each narrowing lets the
-# pairs that agree take over.
+# Where plain least squares leave a pair over GROSS_FACTOR tolerances off, they may have spread a
+# wrong pair's pull over right ones: in one 50-drone run a pair 565 m off came out with a smaller RMS
+# than three right pairs it had dragged along, and those were dropped in its place. A robust fit then
+# decides: from the plain one, narrowing to ROBUST_SCALE_M (graduated non-convexity: started at 3 m
+# from the chains' frames, a wrong pair in the spanning tree would hold its origin where it put it),
+# and a pair still that far off is dropped first. Only then do plain least squares decide.
+GROSS_FACTOR = 3.0
 NARROWING_SCALES_M = (300.0, 100.0, 30.0, 10.0, ROBUST_SCALE_M)
 NARROWING_ROUNDS = 3  # per scale before the last: enough to change basins, not to converge
-# A pair this many tolerances off under the robust fit is wrong whatever plain least squares says:
-# they spread a wrong pair's pull over the right ones, and in one 50-drone run a pair 565 m off came
-# out with a smaller RMS than three right pairs it had dragged along. Below it, plain least squares
-# decide (the robust fit leaves a right pair in tension more than the tolerance off).
-GROSS_FACTOR = 3.0
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
 UNCORROBORATED = "uncorroborated"  # weak, and on no loop of accepted pairs that could check it
 Dropped = list[tuple[tuple[str, str], str]]
@@ -189,13 +188,14 @@ def _refined(frames: Mapping[str, OriginFrame], members: Sequence[str], edges: S
 
 def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mapping[tuple[str, str], EdgeMatches],
                      tolerance_m: float) -> tuple[dict[str, OriginFrame], Dropped]:
-    """Frames along the strongest chains, refined jointly (robustly) where accepted pairs close loops.
+    """Frames along the strongest chains, refined jointly where accepted pairs close loops.
 
     A weak pair on no loop is dropped first (UNCORROBORATED). Then the worst pair that cannot be
-    reconciled with the others (INCONSISTENT): one over GROSS_FACTOR tolerances off under the robust
-    fit, else one whose RMS under plain least squares (where the robust fit starts) exceeds
-    `tolerance_m`; the origins are placed again without it, and so on. Components whose edges form a
-    tree keep the tree's frames. Returns the frames and the dropped pairs with their reasons, in order.
+    reconciled with the others (INCONSISTENT): one grossly off (GROSS_FACTOR), else the one whose RMS
+    under plain least squares most exceeds `tolerance_m`; the origins are placed again without it,
+    and so on. Once every pair is reconciled, the frames are refitted robustly. Components whose
+    edges form a tree keep the tree's frames. Returns the frames and the dropped pairs with their
+    reasons, in order.
     """
     kept = sorted(edges, key=lambda e: (e.a, e.b))
     dropped: Dropped = []
@@ -209,19 +209,21 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
             members.setdefault(frames[name].root, []).append(name)
         gross: tuple[float, str, str] | None = None
         loose: tuple[float, str, str] | None = None
-        refined: dict[str, OriginFrame] = {}
+        fits = []
         for root, group in sorted(members.items()):
             inside = [matches[(e.a, e.b)] for e in kept if frames[e.a].root == root]
             if len(inside) < len(group):
                 continue
             plain, plain_errors = _refined(frames, group, inside, (None,))
-            robust, robust_errors = _refined(plain, group, inside, NARROWING_SCALES_M)
-            refined.update(robust)
-            gross = _worst(gross, inside, robust_errors, GROSS_FACTOR * tolerance_m)
             loose = _worst(loose, inside, plain_errors, tolerance_m)
+            if max(plain_errors) > GROSS_FACTOR * tolerance_m:
+                gross = _worst(gross, inside, _refined(plain, group, inside, NARROWING_SCALES_M)[1],
+                               GROSS_FACTOR * tolerance_m)
+            fits.append((plain, group, inside))
         worst = gross or loose
         if worst is None:
-            frames.update(refined)
+            for plain, group, inside in fits:
+                frames.update(_refined(plain, group, inside, (ROBUST_SCALE_M,))[0])
             return frames, dropped
         dropped.append(((worst[1], worst[2]), INCONSISTENT))
         kept = [e for e in kept if (e.a, e.b) != (worst[1], worst[2])]
