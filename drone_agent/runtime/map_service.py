@@ -32,11 +32,11 @@ Matches = tuple[tuple[int, int], ...]
 # 25-drone runs unchanged (0.01 put a 5-drone origin 1.5 deg off instead of 0.6).
 MAX_FALSE_ALARMS = 0.05
 # Pairs whose matches pin the heading to 1-1.5 deg (the strip two neighbours share) are weak: kept
-# only on a loop of accepted pairs that checks them. Rebuilt offline from fifteen runs' records (every
-# pair searched, tools/eval_run_merge.py's way), against refusing them: frames off by over 5 deg or
-# 10 m 35 -> 8, origins aligned 587 -> 614 (most in two runs cut short), the worst frame's
-# translation lower in 12 runs and 0.1 m higher in one. Accepting them outright instead put 20
-# frames wrong in one cut-short run (9 refused, 3 weak); a weak band up to 2 deg, 13.
+# only on a loop of accepted pairs that checks them. Rebuilt offline from fifteen runs' records, every
+# pair searched by one builder (the runs' own hints had no weak pairs), against refusing them: frames
+# off by over 5 deg or 10 m 35 -> 8, origins aligned 589 -> 611 (most in two runs cut short), the
+# worst frame's translation lower in 12 runs and 0.1 m higher in one. Accepting them outright instead
+# put 20 frames wrong in one cut-short run (9 refused, 3 weak); a weak band up to 2 deg, 13.
 WEAK_YAW_SIGMA_DEG = 1.5
 
 
