@@ -79,8 +79,9 @@ def test_a_tree_keeps_its_frames_and_an_irreconcilable_pair_is_dropped() -> None
 
 def test_a_pair_hundreds_of_metres_off_is_the_one_dropped_not_the_right_ones_it_drags() -> None:
     """Two origins (c, d) joined to two others by two right pairs and one wrong one (77 deg and 500 m
-    off, as a look-alike place gives; a 50-drone run's case, inliers as there): the wrong one is
-    dropped and c and d are placed right. Plain least squares dropped the right pairs instead."""
+    off, as a look-alike place gives; inliers as in a 50-drone run's case): the wrong one is dropped
+    and c and d are placed right. (Uniform synthetic matches do not fool plain least squares: the
+    recorded case below does.)"""
     rng = np.random.default_rng(6)
     right = [Edge("a", "b", 60, b_from_a("a", "b")), Edge("c", "d", 41, b_from_a("c", "d")),
              Edge("a", "c", 35, b_from_a("a", "c")), Edge("b", "c", 29, b_from_a("b", "c"))]
