@@ -184,3 +184,24 @@ def test_the_candidate_cache_gives_the_whole_blocks_map_in_hint_mode_with_the_ag
             builder.build()
         assert builder.build().canonical == expected.canonical
         assert builder.findings(MAX_HINT_MATCHES) == reference.findings(MAX_HINT_MATCHES)
+
+
+def test_a_republished_hint_that_changes_no_pair_gives_the_same_map_and_a_new_pair_a_new_one() -> None:
+    """The same matches again under a later seq leave every pair's outcome as it was: the map is the one
+    already built (not rebuilt). A first hint for another pair changes it, as a fresh build of the same
+    holdings does."""
+    landmarks = strip_landmarks()
+    good = found_by("o0", landmarks, ("o0", "o1"))
+    observer = GlobalMapBuilder(searcher="operator")
+    observer.add(landmarks)
+    observer.add_hints([PairHint("o0", 3, "o0", "o1", good)])
+    first = observer.build()
+    assert observer.add_hints([PairHint("o0", 4, "o0", "o1", good)]) == 1
+    assert observer.build() is first
+    other = PairHint("o1", 5, "o1", "o2", found_by("o1", landmarks, ("o1", "o2")))
+    observer.add_hints([other])
+    second = observer.build()
+    fresh = GlobalMapBuilder(searcher="operator")
+    fresh.add(landmarks)
+    fresh.add_hints([PairHint("o0", 4, "o0", "o1", good), other])
+    assert second is not first and second.digest != first.digest and second.digest == fresh.build().digest

@@ -11,10 +11,11 @@ import pytest
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
-from drone_agent.runtime.map_worker import MapWorker, Setup, landmark_row
+from drone_agent.mapping.hints import PairHint
+from drone_agent.runtime.map_worker import MapBuilding, MapWorker, Setup, landmark_row
 from protocol import codec, models
 from protocol.keys import map_key
-from test_global_map_hints import strip_landmarks
+from test_global_map_hints import found_by, strip_landmarks
 
 BOUND_S = 60.0
 SWARM = "test"
@@ -35,6 +36,22 @@ def descriptor(landmark: MapLandmark) -> models.LandmarkDescriptor:
     return models.LandmarkDescriptor(origin=landmark.origin, seq=landmark.seq, captured_at=1.0, position=(x, y, z),
                                      sigma=0.5, scheme="hsv888", histogram=landmark.histogram.tobytes(),
                                      density=0.5, has_image=False)
+
+
+def test_a_build_that_changes_nothing_serves_the_snapshot_already_sealed_but_a_new_sigma_reseals() -> None:
+    """A republished hint leaves the map as it was: the same sealed bytes, as a fresh worker would seal
+    them. A record again with another sigma is the same map (sigma is not in it) but another snapshot."""
+    rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
+    good = found_by("o0", strip_landmarks(), ("o0", "o1"))
+    building = MapBuilding(Setup("o2", SWARM, KEY, MappingParams()))
+    first = building.build(rows, [PairHint("o0", 3, "o0", "o1", good)])
+    again = building.build([], [PairHint("o0", 4, "o0", "o1", good)])
+    assert again.snapshot is first.snapshot and again.digest == first.digest
+    fresh = MapBuilding(Setup("o2", SWARM, KEY, MappingParams()))
+    assert fresh.build(rows, [PairHint("o0", 4, "o0", "o1", good)]).snapshot == again.snapshot
+    origin, seq, position, sigma, scheme, histogram = next(row for row in rows if row[0] == "o2")  # its own
+    resigned = building.build([(origin, seq, position, sigma + 1.0, scheme, histogram)], [])
+    assert resigned.digest == first.digest and resigned.snapshot != first.snapshot
 
 
 def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:

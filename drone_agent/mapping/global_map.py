@@ -237,6 +237,7 @@ class GlobalMapBuilder:
         self._dirty: set[str] = set()
         self._pairs: dict[tuple[str, str], PairOutcome] = {}
         self._built: GlobalMap | None = None
+        self._fused_pairs: frozenset[tuple[str, str]] = frozenset()
         self._placement: tuple[bytes, dict[str, OriginFrame], Dropped] | None = None
         self.duplicates = 0
         self.conflicts = 0
@@ -305,6 +306,7 @@ class GlobalMapBuilder:
             self._origin_sets[origin] = OriginSet.of(origin, held.values(), self.params.max_landmarks_per_origin)
         dirty, self._dirty = self._dirty, set()
         hinted, self._hinted = self._hinted, set()
+        before = dict(self._pairs)
         self.pairs_recomputed = self.pairs_realigned = 0
         names = sorted(self._origin_sets)
         if self._cache is not None:
@@ -319,6 +321,12 @@ class GlobalMapBuilder:
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
                 self._pairs[pair] = self._from_hints(*pair, self._pairs[pair].match, self._pairs[pair].candidate_key)
+        fused_pairs = frozenset(self._hints)  # hint mode: the pairs whose matches fusion reads
+        if (self._built is not None and not dirty and fused_pairs == self._fused_pairs
+                and self._pairs.keys() == before.keys()
+                and all(_same_outcome(before[key], outcome) for key, outcome in self._pairs.items())):
+            return self._built  # a hint that changed no pair's outcome (most republished ones): the same map
+        self._fused_pairs = fused_pairs
         self._built = self._assemble(names)
         return self._built
 
@@ -430,6 +438,29 @@ class GlobalMapBuilder:
     def _edge_matches(self, inliers: MatchedPair) -> EdgeMatches:
         return EdgeMatches(inliers.a, inliers.b, self._origin_sets[inliers.a].positions[inliers.index_a],
                            self._origin_sets[inliers.b].positions[inliers.index_b])
+
+
+def _same_outcome(old: PairOutcome, new: PairOutcome) -> bool:
+    """True when the map reads the same from both: statistics bit for bit, transform, candidates, inliers."""
+    if old is new:
+        return True
+    a, b = old.stats, new.stats
+    return ((a.accepted, a.reason, a.candidates, a.inliers) == (b.accepted, b.reason, b.candidates, b.inliers)
+            and _same_float(a.rms_m, b.rms_m) and _same_float(a.false_alarms, b.false_alarms)
+            and _same_transform(a.b_from_a, b.b_from_a) and old.candidate_key == new.candidate_key
+            and np.array_equal(old.match.index_a, new.match.index_a)
+            and np.array_equal(old.match.index_b, new.match.index_b)
+            and np.array_equal(old.inlier_mask, new.inlier_mask))
+
+
+def _same_float(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _same_transform(a: RigidTransform | None, b: RigidTransform | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
 
 
 def _stack(rows: list[HistogramRows]) -> HistogramRows:

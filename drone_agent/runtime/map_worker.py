@@ -143,11 +143,13 @@ class MapBuilding:
         self._held = 0
         self._unsupported: set[str] = set()  # histogram schemes seen that the map cannot compare
         self._too_large_logged = False
+        # The map last served and its snapshot: (map, consensus origin, aligned origins, fused count, sealed).
+        self._served: tuple[GlobalMap, str, tuple[str, ...], int, bytes | None] | None = None
 
     def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
         """Take a batch in and rebuild."""
         started, started_cpu = time.perf_counter(), time.process_time()
-        landmarks = []
+        landmarks, resigned = [], False
         for row in rows:
             landmark = to_map_landmark(row)
             if landmark is None:
@@ -156,16 +158,19 @@ class MapBuilding:
                     log.warning("landmarks of histogram scheme %r are held but not mapped (the map compares %s)",
                                 row[4][:32], MAP_SCHEME)
                 continue
+            resigned = resigned or self._sigmas.get(landmark.key) != row[3]
             self._sigmas[landmark.key] = row[3]
             landmarks.append(landmark)
         self._held += self._builder.add(landmarks)
         self._builder.add_hints(hints)
         built = self._builder.build()
-        wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
+        if self._served is None or self._served[0] is not built or resigned:
+            wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
+            self._served = (built, wire.consensus_origin, tuple(wire.frames), len(wire.landmarks), self._seal(wire))
+        _, consensus, aligned, fused, sealed = self._served  # the same map as last time: its snapshot as sealed
         findings = self._builder.findings(models.MAX_HINT_MATCHES)
-        return MapResult(built.digest, built.frames, built.pairs, wire.consensus_origin, tuple(wire.frames),
-                         len(wire.landmarks), self._seal(wire), self._held, time.perf_counter() - started,
-                         time.process_time() - started_cpu, findings)
+        return MapResult(built.digest, built.frames, built.pairs, consensus, aligned, fused, sealed, self._held,
+                         time.perf_counter() - started, time.process_time() - started_cpu, findings)
 
     def _seal(self, wire: Snapshot) -> bytes | None:
         try:
