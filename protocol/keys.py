@@ -70,19 +70,23 @@ def _prefix(swarm: str) -> str:
     return f"{ROOT}/{check_id(swarm, 'swarm id')}"
 
 
+def _per_landmark_key(swarm: str, kind: KeyKind, origin: str, seq: int) -> str:
+    return f"{_prefix(swarm)}/{kind.value}/{check_id(origin, 'origin id')}/{check_seq(seq)}"
+
+
 def landmark_key(swarm: str, origin: str, seq: int) -> str:
     """Key of one landmark descriptor: swarm/<swarm>/lm/<origin>/<seq>."""
-    return f"{_prefix(swarm)}/lm/{check_id(origin, 'origin id')}/{check_seq(seq)}"
+    return _per_landmark_key(swarm, KeyKind.LANDMARK, origin, seq)
 
 
 def image_key(swarm: str, origin: str, seq: int) -> str:
     """Key of one landmark's frame image (served on request): swarm/<swarm>/img/<origin>/<seq>."""
-    return f"{_prefix(swarm)}/img/{check_id(origin, 'origin id')}/{check_seq(seq)}"
+    return _per_landmark_key(swarm, KeyKind.IMAGE, origin, seq)
 
 
 def batch_key(swarm: str, origin: str, first_seq: int) -> str:
     """Key of a batch of one origin's records, named by its first seq: swarm/<swarm>/lms/<origin>/<seq>."""
-    return f"{_prefix(swarm)}/lms/{check_id(origin, 'origin id')}/{check_seq(first_seq)}"
+    return _per_landmark_key(swarm, KeyKind.BATCH, origin, first_seq)
 
 
 def agent_key(swarm: str, kind: KeyKind, agent: str) -> str:
@@ -178,8 +182,7 @@ def build_key(parsed: ParsedKey) -> str:
     if parsed.kind in PER_LANDMARK_KINDS:
         if parsed.seq is None:
             raise ValueError(f"{parsed.kind.value} keys need a seq")
-        builder = {KeyKind.LANDMARK: landmark_key, KeyKind.IMAGE: image_key, KeyKind.BATCH: batch_key}[parsed.kind]
-        return builder(parsed.swarm, parsed.agent, parsed.seq)
+        return _per_landmark_key(parsed.swarm, parsed.kind, parsed.agent, parsed.seq)
     if parsed.seq is not None:
         raise ValueError(f"{parsed.kind.value} keys carry no seq")
     return agent_key(parsed.swarm, parsed.kind, parsed.agent)
