@@ -30,9 +30,9 @@ from protocol.keys import (
     ParsedKey,
     agent_key,
     alive_key,
-    build_key,
     check_id,
     kind_wildcard,
+    landmark_key,
     origin_wildcard,
     parse_key,
     sync_key,
@@ -364,7 +364,7 @@ class ZenohLink:
             return
         for seq, body in records:
             record_key = ParsedKey(parsed.swarm, KeyKind.LANDMARK, parsed.agent, seq)
-            received = self._decoded(record_key, build_key(record_key), body)
+            received = self._decoded(record_key, landmark_key(parsed.swarm, parsed.agent, seq), body)
             if received is not None:
                 self._listener.landmark_received(received)
 

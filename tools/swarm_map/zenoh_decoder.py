@@ -15,7 +15,7 @@ from protocol import codec
 from protocol.auth import SwarmKeyError, load_swarm_key
 from protocol.errors import ProtocolError, Reason
 from protocol.batch import decode_batch
-from protocol.keys import KeyKind, ParsedKey, build_key, parse_key
+from protocol.keys import KeyKind, ParsedKey, landmark_key, parse_key
 from protocol.models import MessageKind
 from protocol.wire import decode_body
 from tools.swarm_map.connection import KEY_FILE_VARIABLE
@@ -46,8 +46,7 @@ def _described(key: str, value: object, swarm_key: bytes | None) -> list[dict[st
             records = decode_batch(bytes(value), batch.seq)
         except ProtocolError as error:
             return [{"key": key, "bytes": len(value), "verified": False, "error": str(error)}]
-        return [describe(build_key(ParsedKey(batch.swarm, KeyKind.LANDMARK, batch.agent, seq)), payload, swarm_key)
-                for seq, payload in records]
+        return [describe(landmark_key(batch.swarm, batch.agent, seq), payload, swarm_key) for seq, payload in records]
     except Exception as error:  # noqa: BLE001 - a decoder bug must print a line, not kill the CLI
         return [{"key": key, "verified": False, "error": f"decoder failed: {type(error).__name__}: {error}"}]
 
