@@ -377,6 +377,26 @@ def test_random_waypoints_keep_to_the_edge_band_when_asked() -> None:
                              np.minimum(anywhere[:, 1], 150.0 - anywhere[:, 1]))) > 40.0
 
 
+def test_random_waypoints_step_back_out_of_a_dead_end() -> None:
+    # From the north-east corner, heading north-east, every point of the area is more than 120 deg off
+    # course: the first draw cannot be a leg, so the walk must give up that start rather than hang.
+    area = area_layout(1, cell_m=150.0, margin_m=0.0).areas[0]
+    with pytest.raises(ValueError, match="no waypoint"):
+        random_waypoints(area, np.random.default_rng(1), 500.0, start=np.array([150.0, 150.0]),
+                         heading=math.radians(45.0))
+    # Seed 27 walks into a dead end in the edge band (it hung before the step back): the walk goes on
+    # and keeps every bound.
+    points = random_waypoints(area, np.random.default_rng(27), 3000.0, start=np.array([0.0, 10.0]),
+                              edge_band_m=30.0, heading=0.0)
+    legs = np.diff(points, axis=0)
+    courses = np.concatenate([[0.0], np.arctan2(legs[:, 1], legs[:, 0])])
+    turns = np.abs(np.remainder(np.diff(courses) + math.pi, 2 * math.pi) - math.pi)
+    assert np.linalg.norm(legs, axis=1).sum() >= 3000.0 and np.linalg.norm(legs, axis=1).min() >= 40.0
+    assert turns.max() <= math.radians(120.0) + 1e-9
+    # The swarm-sim plan that hung on it at planning: 25 drones, seed 1, a 180 s flight.
+    assert len(assign_routes(area_layout(25), seed=1, duration_s=180.0)) == 25
+
+
 def test_lawnmower_strips_reach_both_edges_of_the_area() -> None:
     area = area_layout(1, cell_m=200.0, margin_m=0.0).areas[0]
     points = lawnmower_waypoints(area, spacing_m=70.0, along_north=True)

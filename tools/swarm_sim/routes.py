@@ -21,6 +21,9 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _INV_SQRT_2 = 1.0 / math.sqrt(2.0)
 _RATE_STEP_S = 1e-3
 _MIN_COURSE_SPEED = 1e-3
+# Draws in a row that fit no leg from a waypoint before random_waypoints gives it up. A waypoint in a
+# corner, reached heading out of it, has no leg within the turn bound (a 25-drone plan hung on one).
+MAX_MISSED_DRAWS = 1000
 
 
 @dataclass(frozen=True)
@@ -204,6 +207,7 @@ def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
     """Random points in the area (within edge_band_m of an edge if given) with bounded turns, from `start`.
 
     `heading` (radians from north) is the course the drone arrives with, so the first turn is bounded too.
+    A waypoint with no leg onward (after MAX_MISSED_DRAWS draws) is dropped and the one before redrawn.
     """
     lo = np.array([area.north_min, area.east_min])
     hi = np.array([area.north_max, area.east_max])
@@ -219,17 +223,29 @@ def random_waypoints(area: DroneArea, rng: np.random.Generator, length_m: float,
         return point
 
     points = [draw() if start is None else np.asarray(start, dtype=np.float64)]
-    total = 0.0
+    headings = [heading]  # the course on arrival at each point
+    total, misses = 0.0, 0
     while total < length_m:
         candidate = draw()
         leg = candidate - points[-1]
         leg_len = float(np.linalg.norm(leg))
         new_heading = math.atan2(leg[1], leg[0])
-        if leg_len < min_leg_m or (heading is not None and abs(wrap_angle(new_heading - heading)) > max_turn_rad):
+        if leg_len < min_leg_m or (headings[-1] is not None
+                                   and abs(wrap_angle(new_heading - headings[-1])) > max_turn_rad):
+            misses += 1
+            if misses == MAX_MISSED_DRAWS:  # a dead end (a corner reached heading out of it): step back
+                if len(points) == 1:
+                    raise ValueError(f"no waypoint of {area} is a leg of {min_leg_m:g} m or more within "
+                                     f"{math.degrees(max_turn_rad):g} deg of the start's heading")
+                total -= float(np.linalg.norm(points[-1] - points[-2]))
+                points.pop()
+                headings.pop()
+                misses = 0
             continue
         points.append(candidate)
+        headings.append(new_heading)
         total += leg_len
-        heading = new_heading
+        misses = 0
     return np.array(points)
 
 
