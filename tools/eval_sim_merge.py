@@ -28,8 +28,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, RigidTransform  # noqa: E402
-from drone_agent.navigation.geolocation import CameraIntrinsics, ground_point  # noqa: E402
-from drone_agent.navigation.pose import PoseOutOfRange  # noqa: E402
+from drone_agent.navigation.geolocation import CameraIntrinsics  # noqa: E402
 from drone_agent.perception.frames import Grid  # noqa: E402
 from drone_agent.runtime.agent import make_estimator  # noqa: E402
 from drone_agent.runtime.config import MappingSection, PerceptionSection  # noqa: E402
@@ -139,27 +138,11 @@ def observe_drone(plan: DronePlan, folder: Path, section: PerceptionSection, cam
             continue
         observations += pipeline.process(image, float(path.stem), poses.at)
     observations += pipeline.finish(poses.at)
-    grid = pipeline.detector.grid
-    rects = [grid.bin_rect(r, c, camera.height, camera.width) for r in range(grid.rows) for c in range(grid.cols)]
-    centres = [(x + w / 2.0, y + h / 2.0) for x, y, w, h in rects]
-    truth = [_true_ground(plan, poses, obs.captured_at, np.array(obs.position), centres, intrinsics, camera)
-             for obs in observations]
+    # The truth of a landmark: the world ground truly seen at its pixel when it was captured.
+    truth = [plan.true_ground_point(obs.captured_at - DEFAULT_EPOCH_S, camera, obs.pixel) for obs in observations]
     return DroneObservations(plan.name, np.array([o.position for o in observations]).reshape(-1, 3),
                              np.array([o.histogram for o in observations], dtype=np.uint8).reshape(-1, 512),
                              np.array(truth).reshape(-1, 2), len(paths), dict(pipeline.skipped))
-
-
-def _true_ground(plan: DronePlan, poses: PoseFeed, t: float, position: np.ndarray,
-                 centres: list[tuple[float, float]], intrinsics: CameraIntrinsics, camera: Camera) -> np.ndarray:
-    """World (north, east) truly seen where the landmark was cast: its bin centre, found by re-casting all."""
-    try:
-        pose = poses.at(t)
-    except PoseOutOfRange:
-        return np.full(2, np.nan)
-    cast = [ground_point(pose, centre, intrinsics) for centre in centres]
-    distances = [np.inf if p is None else float(np.linalg.norm(p - position)) for p in cast]
-    pixel = centres[int(np.argmin(distances))]
-    return plan.true_ground_point(t - DEFAULT_EPOCH_S, camera, pixel)
 
 
 def load_observations(plans: list[DronePlan], root: Path, section: PerceptionSection, camera: Camera,
