@@ -50,8 +50,8 @@ def test_a_build_that_changes_nothing_serves_the_snapshot_already_sealed_but_a_n
     fresh = MapBuilding(Setup("o2", SWARM, KEY, MappingParams()))
     assert fresh.build(rows, [PairHint("o0", 4, "o0", "o1", good)]).snapshot == again.snapshot
     origin, seq, position, sigma, scheme, histogram = next(row for row in rows if row[0] == "o2")  # its own
-    resigned = building.build([(origin, seq, position, sigma + 1.0, scheme, histogram)], [])
-    assert resigned.digest == first.digest and resigned.snapshot != first.snapshot
+    with_new_sigma = building.build([(origin, seq, position, sigma + 1.0, scheme, histogram)], [])
+    assert with_new_sigma.digest == first.digest and with_new_sigma.snapshot != first.snapshot
 
 
 def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:

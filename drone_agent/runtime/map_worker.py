@@ -149,7 +149,7 @@ class MapBuilding:
     def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
         """Take a batch in and rebuild."""
         started, started_cpu = time.perf_counter(), time.process_time()
-        landmarks, resigned = [], False
+        landmarks, sigma_changed = [], False
         for row in rows:
             landmark = to_map_landmark(row)
             if landmark is None:
@@ -158,13 +158,13 @@ class MapBuilding:
                     log.warning("landmarks of histogram scheme %r are held but not mapped (the map compares %s)",
                                 row[4][:32], MAP_SCHEME)
                 continue
-            resigned = resigned or self._sigmas.get(landmark.key) != row[3]
+            sigma_changed = sigma_changed or self._sigmas.get(landmark.key) != row[3]
             self._sigmas[landmark.key] = row[3]
             landmarks.append(landmark)
         self._held += self._builder.add(landmarks)
         self._builder.add_hints(hints)
         built = self._builder.build()
-        if self._served is None or self._served[0] is not built or resigned:
+        if self._served is None or self._served[0] is not built or sigma_changed:
             wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
             self._served = (built, wire.consensus_origin, tuple(wire.frames), len(wire.landmarks), self._seal(wire))
         _, consensus, aligned, fused, sealed = self._served  # the same map as last time: its snapshot as sealed
