@@ -209,6 +209,7 @@ class Status(Frozen):
     own_landmarks: Count
     peer_landmarks: Count
     fused_landmarks: Count
+    mapped_landmarks: Count  # landmarks the map of `map_hash` was built from: behind own + peer while it rebuilds
     peers_seen: Annotated[tuple[Id, ...], Field(max_length=MAX_PEERS)]
     alignment: Alignment
     consensus_origin: Id | None

@@ -127,7 +127,7 @@ def _status_body(m: Status) -> tuple[Any, ...]:
     sources = tuple((name, h.ok, h.detail) for name, h in sorted(m.sources.items()))
     position = None if m.position is None else _VEC3.pack(*m.position)
     return (
-        float(m.uptime_s), m.own_landmarks, m.peer_landmarks, m.fused_landmarks, m.peers_seen,
+        float(m.uptime_s), m.own_landmarks, m.peer_landmarks, m.fused_landmarks, m.mapped_landmarks, m.peers_seen,
         m.alignment.value, m.consensus_origin, m.aligned_origins, traffic,
         tuple(sorted(m.rejected.items())), sources, m.map_hash, position,
     )
@@ -226,8 +226,8 @@ def _traffic_row(row: object) -> tuple[KeyKind, Traffic]:
 
 
 def _status(author: str, body: tuple[Any, ...]) -> Status:
-    (uptime, own, peer, fused, peers, alignment, consensus, aligned, traffic, rejected, sources,
-     map_hash, position) = _tuple(body, 13)
+    (uptime, own, peer, fused, mapped, peers, alignment, consensus, aligned, traffic, rejected, sources,
+     map_hash, position) = _tuple(body, 14)
     try:
         alignment_state = Alignment(_str(alignment))
     except ValueError:
@@ -235,7 +235,7 @@ def _status(author: str, body: tuple[Any, ...]) -> Status:
     source_rows = [_tuple(row, 3) for row in _tuple(sources)]
     return Status(
         agent=author, uptime_s=_float(uptime), own_landmarks=_int(own), peer_landmarks=_int(peer),
-        fused_landmarks=_int(fused), peers_seen=tuple(_str(p) for p in _tuple(peers)),
+        fused_landmarks=_int(fused), mapped_landmarks=_int(mapped), peers_seen=tuple(_str(p) for p in _tuple(peers)),
         alignment=alignment_state, consensus_origin=None if consensus is None else _str(consensus),
         aligned_origins=tuple(_str(a) for a in _tuple(aligned)),
         traffic=_unique_dict([_traffic_row(row) for row in _tuple(traffic)]),

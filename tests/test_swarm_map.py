@@ -35,7 +35,7 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 def table_rows(text: str) -> dict[str, list[str]]:
     lines = text.strip().splitlines()
     header = lines[0].split()
-    assert header[:4] == ["agent", "own", "peer", "fused"]
+    assert header[:5] == ["agent", "own", "peer", "fused", "mapped"]
     return {line.split()[0]: line.split() for line in lines[1:]}
 
 
@@ -48,8 +48,9 @@ def test_status_lists_every_alive_agent_through_the_console_script(swarm: LiveSw
     truth = swarm.statuses()
     for agent, cells in rows.items():
         assert int(cells[1]) >= 1 and int(cells[1]) <= truth[agent].own_landmarks  # counts only grow
-        assert cells[4] == "1"  # peers seen: the other agent
-        assert len(cells[7]) == 16 and set(cells[7]) <= set("0123456789abcdef")  # the map hash
+        assert int(cells[4]) <= truth[agent].own_landmarks + truth[agent].peer_landmarks  # the map's landmarks
+        assert cells[5] == "1"  # peers seen: the other agent
+        assert len(cells[8]) == 16 and set(cells[7]) <= set("0123456789abcdef")  # the map hash
         assert cells[-3].startswith("camera:") and cells[-2].startswith("mavlink:")
 
 

@@ -44,7 +44,8 @@ def snapshot() -> GlobalMap:
 
 def status(agent: str, position: tuple[float, float, float] | None = (1.0, 2.0, -50.0)) -> Status:
     return Status(
-        agent=agent, uptime_s=61.0, own_landmarks=3, peer_landmarks=2, fused_landmarks=3, peers_seen=("d02",),
+        agent=agent, uptime_s=61.0, own_landmarks=3, peer_landmarks=2, fused_landmarks=3, mapped_landmarks=5,
+        peers_seen=("d02",),
         alignment=Alignment.ALIGNED, consensus_origin="d01", aligned_origins=("d02",),
         traffic={KeyKind.LANDMARK: Traffic(bytes_in=1500, bytes_out=2_500_000)}, rejected={},
         sources={"camera": SourceHealth(ok=True), "mavlink": SourceHealth(ok=False, detail="silent 3.0s")},
@@ -124,8 +125,8 @@ def test_geojson_and_json_hold_every_landmark_and_track() -> None:
 def test_the_status_table_lists_agents_that_did_not_answer() -> None:
     text = status_table(["d01", "d03"], {"d01": status("d01")})
     header, first, second = text.splitlines()
-    assert header.split()[:4] == ["agent", "own", "peer", "fused"]
-    assert first.split() == ["d01", "3", "2", "3", "1", "d02", "d01", "ab" * 8, "1.5k", "2.5M",
+    assert header.split()[:5] == ["agent", "own", "peer", "fused", "mapped"]
+    assert first.split() == ["d01", "3", "2", "3", "5", "1", "d02", "d01", "ab" * 8, "1.5k", "2.5M",
                              "camera:ok", "mavlink:silent", "61s"]
     assert second.split()[0] == "d03" and NO_REPLY in second
     assert [human_bytes(n) for n in (0, 999, 1000, 10**12)] == ["0", "999", "1.0k", "1000.0G"]

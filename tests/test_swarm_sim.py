@@ -96,8 +96,9 @@ def assert_nothing_lost(report: dict[str, Any], run_dir: Path) -> None:
         assert len(set(logged)) == len(logged) and set(logged) <= set(seqs), f"{name} reused a seq: {logged}"
 
 
-def status(agent: str, own: int, peers: int, map_hash: str = "ab") -> Status:
+def status(agent: str, own: int, peers: int, map_hash: str = "ab", mapped: int | None = None) -> Status:
     return Status(agent=agent, uptime_s=1.0, own_landmarks=own, peer_landmarks=peers, fused_landmarks=0,
+                  mapped_landmarks=own + peers if mapped is None else mapped,
                   peers_seen=(), alignment=Alignment.ALONE, consensus_origin=None, aligned_origins=(), traffic={},
                   rejected={}, sources={}, map_hash=map_hash, position=None)
 
@@ -112,6 +113,13 @@ def test_a_poll_that_misses_an_agent_keeps_its_landmarks_and_judges_no_convergen
     both = {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5)}
     assert progress.update(30.0, both, honest) and progress.converged_at == 30.0
     assert progress_line(30.0, progress.up(30.0), honest, progress.total).startswith("t=   30s  agents up 2/2")
+
+
+def test_one_hash_of_maps_not_yet_built_from_every_landmark_is_no_convergence() -> None:
+    progress, honest = Progress(), {"d000", "d001"}
+    behind = {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5, mapped=3)}  # d001 still rebuilding
+    assert not progress.update(10.0, behind, honest) and progress.converged_at is None
+    assert progress.update(12.0, {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5)}, honest)
 
 
 def test_scenario_defaults_and_field_errors(tmp_path: Path) -> None:

@@ -435,6 +435,7 @@ class Agent:
             own_landmarks=self.own_landmarks,
             peer_landmarks=self.peer_landmarks,
             fused_landmarks=latest.fused if latest else 0,
+            mapped_landmarks=latest.landmarks if latest else 0,
             peers_seen=tuple(sorted(self._driver.core.peers)) if self._driver else (),
             alignment=alignment,
             consensus_origin=latest.consensus_origin if latest else None,

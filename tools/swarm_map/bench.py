@@ -40,6 +40,7 @@ def sample_messages(landmarks: int) -> dict[str, models.Message]:
                                            sigma=1.5, scheme="hsv888", histogram=histogram, density=0.4,
                                            has_image=True)
     status = models.Status(agent="d001", uptime_s=60.0, own_landmarks=40, peer_landmarks=400, fused_landmarks=380,
+                           mapped_landmarks=440,
                            peers_seen=tuple(f"d{i:03d}" for i in range(50)), alignment=models.Alignment.ALIGNED,
                            consensus_origin="d000", aligned_origins=tuple(f"d{i:03d}" for i in range(50)),
                            traffic={}, rejected={}, sources={}, map_hash="ab" * 8, position=(1.0, 2.0, -60.0))

@@ -5,7 +5,7 @@ from collections.abc import Mapping, Sequence
 
 from protocol.models import Status
 
-HEADERS = ("agent", "own", "peer", "fused", "peers", "aligned", "consensus", "map hash", "in", "out",
+HEADERS = ("agent", "own", "peer", "fused", "mapped", "peers", "aligned", "consensus", "map hash", "in", "out",
            "sources", "up")
 NO_REPLY = "no status reply"
 
@@ -37,6 +37,7 @@ def status_row(status: Status) -> tuple[str, ...]:
         str(status.own_landmarks),
         str(status.peer_landmarks),
         str(status.fused_landmarks),
+        str(status.mapped_landmarks),
         str(len(status.peers_seen)),
         ",".join(status.aligned_origins) or "-",
         status.consensus_origin or "-",

@@ -130,7 +130,9 @@ class Progress:
     A poll can miss a busy agent (its status queryable answers late): it keeps its last status, so
     the landmark total never dips and comes back as "new" landmarks (that moved the last landmark
     of a 50-drone run 45 s late), and it counts as up while heard within UP_WINDOW_S. Convergence is
-    judged on one poll that heard every agent.
+    judged on one poll that heard every agent, each holding every landmark and serving a map built
+    from all of them: one hash of maps still to be rebuilt is not one map (50 agents whose map
+    workers had built nothing yet once "converged" on the empty map's hash).
     """
 
     def __init__(self) -> None:
@@ -148,7 +150,7 @@ class Progress:
         if total != self.total:
             self.total, self.last_landmark_at, self.converged_at = total, now, None
         hashes = {s.map_hash for s in mine.values()}
-        complete = all(s.own_landmarks + s.peer_landmarks == total for s in mine.values())
+        complete = all(s.own_landmarks + s.peer_landmarks == s.mapped_landmarks == total for s in mine.values())
         converged = len(mine) == len(honest) and len(hashes) == 1 and "" not in hashes and complete and total > 0
         if converged and self.converged_at is None:
             self.converged_at = now
