@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import os
 import signal
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -12,7 +14,7 @@ from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import MapBuilding, MapWorker, Setup, landmark_row
+from drone_agent.runtime.map_worker import PIPE_BYTES, MapBuilding, MapWorker, Setup, landmark_row, widen_pipe
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -147,3 +149,40 @@ def test_the_map_worker_ignores_signals_and_ends_when_its_agent_closes_it() -> N
     assert restarts == 0 and held == len(strip_landmarks())
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # closed and reaped
+
+
+def pipe_bytes(path: str) -> int:
+    """The capacity of the pipe at `path` (a /proc fd link), through a reader of our own that reads nothing."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        return fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ)
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.skipif(not Path("/proc/sys/fs/pipe-max-size").exists()
+                    or int(Path("/proc/sys/fs/pipe-max-size").read_text()) < PIPE_BYTES,
+                    reason="needs Linux with pipes of PIPE_BYTES allowed")
+def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
+    """A batch of MBs crosses in a few turns of both processes, not in one turn per 64 KiB."""
+    async def scenario() -> dict[str, int]:
+        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        await worker.start()
+        pid = worker.pid
+        await worker.build([landmark_row(descriptor(lm)) for lm in strip_landmarks()], [])  # it has widened its side
+        pipes = {name: os.readlink(f"/proc/{pid}/fd/{name}") for name in os.listdir(f"/proc/{pid}/fd")}
+        sizes = {name: pipe_bytes(f"/proc/{pid}/fd/{name}") for name, target in pipes.items()
+                 if target.startswith("pipe:") and pipes.get("2") != target}  # stderr may be a pipe of pytest's
+        await worker.close()
+        return sizes
+
+    sizes = asyncio.run(scenario())
+    assert "0" in sizes and len(sizes) == 2, sizes  # requests in, and the replies' own copy of stdout
+    assert set(sizes.values()) == {PIPE_BYTES}
+
+
+def test_widening_what_is_not_a_pipe_changes_nothing(tmp_path: Path) -> None:
+    with open(tmp_path / "plain", "wb") as plain:
+        widen_pipe(plain.fileno())  # no error: a narrow pipe, or none, is only slower
+        plain.write(b"still a file")
+    assert (tmp_path / "plain").read_bytes() == b"still a file"

@@ -129,6 +129,7 @@ class MapService:
         """
         self.worker = MapWorker(Setup(self.agent, self.swarm, key, self.params))
         try:
+            await self.worker.start()  # before the flight, while the machine has CPU for its imports
             while not stop.is_set():
                 await _wait_either(self._wanted, stop)
                 if stop.is_set():

@@ -13,6 +13,7 @@ Only the agent that started it talks to it, through `MapWorker`.
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import logging
 import math
 import os
@@ -37,9 +38,15 @@ from protocol.wire import FusedRow
 log = logging.getLogger(__name__)
 
 MAP_SCHEME = "hsv888"
+# At nice 0 the map took CPU from the frame loops: at 50 drones on 2 cores 7,932 landmarks against
+# 10,148 and a fused RMS of 5.0 m against 1.7 m, for no faster convergence (70 s against 77-81 s).
 MAP_PROCESS_NICE = 10
 CLOSE_WAIT_S = 2.0
 FRAME_HEADER = struct.Struct(">Q")
+# A batch is ~600 bytes a landmark: 1.6 MB in a 64 KiB pipe took 42 s to cross at 50 drones on 2
+# cores, each 64 KiB waiting for both processes to be scheduled again. 1 MiB is Linux's default cap
+# for an unprivileged process (/proc/sys/fs/pipe-max-size).
+PIPE_BYTES = 1 << 20
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
 # A descriptor as the worker needs it: (origin, seq, position, sigma, scheme, histogram). Plain tuples
@@ -200,6 +207,14 @@ def read_frame(stream: BinaryIO) -> object | None:
     return pickle.loads(stream.read(size))
 
 
+def widen_pipe(fileno: int) -> None:
+    """Let the pipe hold PIPE_BYTES, where the OS allows it; a narrower pipe is only slower."""
+    try:
+        fcntl.fcntl(fileno, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+    except (AttributeError, OSError):  # not Linux, not a pipe, or over the system's cap
+        pass
+
+
 def serve(requests: BinaryIO, replies: BinaryIO) -> None:
     """The worker's loop: the setup, then a result for every batch, until the agent closes the pipe."""
     setup = read_frame(requests)
@@ -223,6 +238,7 @@ def main() -> None:
         pass
     configure_logging("INFO")  # on the agent's stderr, in its format
     replies = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    widen_pipe(replies.fileno())  # the agent widens the other way: it writes first
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
     try:
         serve(sys.stdin.buffer, replies)
@@ -249,6 +265,11 @@ class MapWorker:
     @property
     def pid(self) -> int | None:
         return self._process.pid if self._process is not None else None
+
+    async def start(self) -> None:
+        """Start the process ahead of the first build: its imports take a while on a crowded machine."""
+        if self._process is None:
+            await self._start()
 
     async def build(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
         """Send a batch and wait for its build; a dead worker is replaced and refilled once."""
@@ -286,6 +307,7 @@ class MapWorker:
             sys.executable, "-m", "drone_agent.runtime.map_worker",
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
         assert self._process.stdin is not None
+        widen_pipe(self._process.stdin.transport.get_extra_info("pipe").fileno())
         self._process.stdin.write(frame(self.setup))
 
     async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
