@@ -94,7 +94,8 @@ def encode_map(agent: str, consensus_origin: str, map_hash: str, frames: Mapping
     if len(landmarks) > MAX_FUSED_LANDMARKS:
         raise ValueError(f"{len(landmarks)} fused landmarks; at most {MAX_FUSED_LANDMARKS}")
     for x, y, z, sigma, sources in landmarks:
-        if not (all(-MAX_METRES <= v <= MAX_METRES for v in (x, y, z)) and 0.0 <= sigma <= MAX_METRES
+        if not (-MAX_METRES <= x <= MAX_METRES and -MAX_METRES <= y <= MAX_METRES and -MAX_METRES <= z <= MAX_METRES
+                and 0.0 <= sigma <= MAX_METRES
                 and 1 <= len(sources) <= MAX_SOURCES_PER_LANDMARK):
             raise ValueError(f"fused landmark out of range: position ({x}, {y}, {z}), sigma {sigma}, "
                              f"{len(sources)} sources")

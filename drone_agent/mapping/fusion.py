@@ -11,7 +11,7 @@ from drone_agent.mapping.union_find import UnionFind
 LandmarkKey = tuple[str, int]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FusedLandmark:
     """One place seen by one or more origins: mean position in `frame` (a component's root origin)."""
 
@@ -75,6 +75,6 @@ def fuse_landmarks(placed: Mapping[str, PlacedOrigin], matches: Iterable[Matched
     fused = []
     for head, start, end, position in zip(heads.tolist(), starts.tolist(), [*starts[1:].tolist(), len(rows)],
                                           means[heads]):
-        sources = (keys[head],) if end - start == 1 else tuple(keys[row] for row in rows[start:end])
+        sources = (keys[head],) if end - start == 1 else tuple([keys[row] for row in rows[start:end]])
         fused.append(FusedLandmark(frames[head], position, sources))
     return fused

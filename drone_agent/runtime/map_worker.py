@@ -134,8 +134,10 @@ def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
     for lm in built.landmarks:
         if lm.frame == root:
             x, y, z = lm.position.tolist()
-            sigma = min(sigmas.get(source, 0.0) for source in lm.sources) / math.sqrt(len(lm.sources))
-            fused.append((x, y, z, sigma, tuple(lm.sources)))
+            sources = lm.sources
+            sigma = (sigmas.get(sources[0], 0.0) if len(sources) == 1  # most: one sighting, no generator
+                     else min([sigmas.get(source, 0.0) for source in sources]) / math.sqrt(len(sources)))
+            fused.append((x, y, z, sigma, sources))
     return Snapshot(root, built.digest, frames, fused)
 
 
