@@ -1,6 +1,7 @@
 """HMAC-SHA256 with the swarm key: signing, constant-time verification, and loading the key file safely."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import os
@@ -30,9 +31,18 @@ def sign(key: bytes, data: bytes) -> bytes:
 
     Not `hmac.digest`: that one-shot C path releases the GIL on every call, so while any other thread
     of the process computes (the perception thread's RDE), each message waits a whole switch interval
-    (5 ms) to get the GIL back. An HMAC object keeps it for messages this small, at the same ~4 us.
+    (5 ms) to get the GIL back. An HMAC object keeps it for messages this small; a copy of one already
+    keyed skips hashing the key's two blocks and building the object, a third of the cost.
     """
-    return hmac.new(key, data, hashlib.sha256).digest()
+    mac = _keyed(key).copy()
+    mac.update(data)
+    return mac.digest()
+
+
+@functools.lru_cache(maxsize=8)
+def _keyed(key: bytes) -> hmac.HMAC:
+    """An HMAC-SHA256 that has taken `key` and nothing else: only ever copied, never updated."""
+    return hmac.new(key, digestmod=hashlib.sha256)
 
 
 def verify(key: bytes, data: bytes, mac: bytes) -> bool:

@@ -7,6 +7,7 @@ exactly: nothing is guessed.
 """
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from enum import Enum
@@ -15,7 +16,8 @@ from typing import TypeGuard
 from protocol.errors import ProtocolError, Reason
 
 ROOT = "swarm"
-ID_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
+MAX_ID_LENGTH = 32
+ID_PATTERN = re.compile(rf"[a-z0-9_-]{{1,{MAX_ID_LENGTH}}}")
 MAX_SEQ = 2**32 - 1
 MAX_KEY_LENGTH = 128
 _SEQ_PATTERN = re.compile(r"0|[1-9][0-9]{0,9}")
@@ -49,7 +51,14 @@ class ParsedKey:
 
 def is_valid_id(value: object) -> TypeGuard[str]:
     """True if `value` is a swarm, agent or origin id: 1..32 chars of [a-z0-9_-]."""
-    return isinstance(value, str) and ID_PATTERN.fullmatch(value) is not None
+    return isinstance(value, str) and len(value) <= MAX_ID_LENGTH and _is_id_text(value)
+
+
+@functools.lru_cache(maxsize=4096)
+def _is_id_text(value: str) -> bool:
+    """The pattern's verdict, remembered: a swarm has few ids, and each digest and record names some
+    (only short strings come here, so the cache stays a few hundred KB whatever a peer sends)."""
+    return ID_PATTERN.fullmatch(value) is not None
 
 
 def check_id(value: object, what: str = "id") -> str:

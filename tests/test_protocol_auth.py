@@ -27,6 +27,14 @@ def test_sign_is_hmac_sha256_and_verify_checks_it() -> None:
     assert not verify(key, b"payload", b"")
 
 
+def test_the_kept_keyed_state_carries_nothing_from_one_message_or_key_to_the_next() -> None:
+    keys = [os.urandom(32) for _ in range(12)]  # more keys than the cache keeps: some are keyed again
+    for round_ in range(3):
+        for number, key in enumerate(keys):
+            data = f"message {number} of round {round_}".encode() * (round_ + 1)
+            assert sign(key, data) == hmac.new(key, data, hashlib.sha256).digest()
+
+
 def test_loads_a_private_key_file(tmp_path: Path) -> None:
     secret = os.urandom(48)
     assert load_swarm_key(_key_file(tmp_path, secret)) == secret
