@@ -3,8 +3,8 @@
 The simulator plans the run (world, routes, keys, ports), starts the drone processes staggered,
 releases their takeoff once all are up, injects the scenario's faults, and otherwise only watches:
 it reads the agents' status and maps through Zenoh like an operator. It ends when every agent holds
-every landmark and reports the same map hash, or at the timeout, then writes report.json and map.png
-into --out and prints a summary.
+every landmark, serves a map built from all of them, and reports the same map hash, or at the
+timeout, then writes report.json and map.png into --out and prints a summary.
 Exit status: 0 converged, 1 did not converge, 2 bad arguments.
 """
 from __future__ import annotations
