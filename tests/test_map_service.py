@@ -182,7 +182,8 @@ def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
 
 
 def test_widening_what_is_not_a_pipe_changes_nothing(tmp_path: Path) -> None:
+    widen_pipe(None)  # an event loop whose transport names no pipe
     with open(tmp_path / "plain", "wb") as plain:
-        widen_pipe(plain.fileno())  # no error: a narrow pipe, or none, is only slower
+        widen_pipe(plain)  # no error: a narrow pipe, or none, is only slower
         plain.write(b"still a file")
     assert (tmp_path / "plain").read_bytes() == b"still a file"

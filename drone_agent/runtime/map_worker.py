@@ -24,7 +24,7 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import IO, BinaryIO
 
 import numpy as np
 
@@ -209,10 +209,12 @@ def read_frame(stream: BinaryIO) -> object | None:
     return pickle.loads(stream.read(size))
 
 
-def widen_pipe(fileno: int) -> None:
+def widen_pipe(pipe: IO[bytes] | None) -> None:
     """Let the pipe hold PIPE_BYTES, where the OS allows it; a narrower pipe is only slower."""
+    if pipe is None:  # a transport that names no pipe
+        return
     try:
-        fcntl.fcntl(fileno, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+        fcntl.fcntl(pipe.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
     except (AttributeError, OSError):  # not Linux, not a pipe, or over the system's cap
         pass
 
@@ -240,7 +242,7 @@ def main() -> None:
         pass
     configure_logging("INFO")  # on the agent's stderr, in its format
     replies = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
-    widen_pipe(replies.fileno())  # the agent widens the other way: it writes first
+    widen_pipe(replies)  # the agent widens the other way: it writes first
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
     try:
         serve(sys.stdin.buffer, replies)
@@ -309,7 +311,7 @@ class MapWorker:
             sys.executable, "-m", "drone_agent.runtime.map_worker",
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
         assert self._process.stdin is not None
-        widen_pipe(self._process.stdin.transport.get_extra_info("pipe").fileno())
+        widen_pipe(self._process.stdin.transport.get_extra_info("pipe"))
         self._process.stdin.write(frame(self.setup))
 
     async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
