@@ -15,7 +15,7 @@ import msgpack  # type: ignore[import-untyped]
 
 from protocol.auth import MAC_BYTES, check_swarm_key, sign, verify
 from protocol.errors import ProtocolError, Reason
-from protocol.keys import KeyKind, check_id, is_valid_id, parse_key
+from protocol.keys import KeyKind, ParsedKey, build_key, check_id, is_valid_id, parse_key
 from protocol.models import (
     KEY_KIND_OF,
     KIND_OF,
@@ -112,12 +112,13 @@ def _sealed(kind: MessageKind, author: str, body: tuple[Any, ...], key: bytes, s
     return bytes(signed) + sign(key, signed)
 
 
-def decode(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None = None) -> Message:
-    """Verify and decode one payload of `swarm` (arrived on `keyexpr`, if given); ProtocolError if rejected."""
+def decode(data: bytes, key: bytes, *, swarm: str, keyexpr: str | ParsedKey | None = None) -> Message:
+    """Verify and decode one payload of `swarm` (arrived on `keyexpr`, if given, or on the key it was
+    parsed to); ProtocolError if rejected."""
     return decode_envelope(data, key, swarm=swarm, keyexpr=keyexpr).message
 
 
-def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None = None) -> Envelope:
+def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | ParsedKey | None = None) -> Envelope:
     """Like decode, but also returns the envelope fields (version, kind, author, MAC)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TypeError(f"payload must be bytes, not {type(data).__name__}")
@@ -132,7 +133,7 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     if len(raw) > MAX_BYTES[kind]:
         raise ProtocolError(Reason.TOO_LARGE, f"{kind.name.lower()} of {len(raw)} bytes; cap is {MAX_BYTES[kind]}")
     if expected_kinds is not None and kind not in expected_kinds:
-        raise ProtocolError(Reason.KEY_MISMATCH, f"{kind.name.lower()} on a {keyexpr!r} key")
+        raise ProtocolError(Reason.KEY_MISMATCH, f"{kind.name.lower()} on a {_key_text(keyexpr)!r} key")
     if envelope_swarm != swarm:
         raise ProtocolError(Reason.WRONG_SWARM, f"message of swarm {envelope_swarm[:40]!r}, expected {swarm!r}")
     if not verify(key, signed, mac):
@@ -140,10 +141,10 @@ def decode_envelope(data: bytes, key: bytes, *, swarm: str, keyexpr: str | None 
     if not is_valid_id(author):
         raise ProtocolError(Reason.SCHEMA, f"author {author[:40]!r} is not a valid id")
     if key_agent is not None and author != key_agent:
-        raise ProtocolError(Reason.KEY_MISMATCH, f"author {author!r} on key {keyexpr!r}")
+        raise ProtocolError(Reason.KEY_MISMATCH, f"author {author!r} on key {_key_text(keyexpr)!r}")
     message = decode_body(kind, author, body)
     if key_seq is not None and isinstance(message, (LandmarkDescriptor, PairHint, LandmarkImage)) and message.seq != key_seq:
-        raise ProtocolError(Reason.KEY_MISMATCH, f"seq {message.seq} on key {keyexpr!r}")
+        raise ProtocolError(Reason.KEY_MISMATCH, f"seq {message.seq} on key {_key_text(keyexpr)!r}")
     return Envelope(version, kind, envelope_swarm, author, message, mac)
 
 
@@ -160,21 +161,26 @@ def open_unverified(data: bytes) -> tuple[str, str, MessageKind, object]:
     return swarm, author, kind, body
 
 
-def _expectations(keyexpr: str | None, swarm: str
+def _expectations(keyexpr: str | ParsedKey | None, swarm: str
                   ) -> tuple[frozenset[MessageKind] | None, int, str | None, int | None]:
     """What a payload on `keyexpr` must be: its kinds, its size cap, its author (None for sync queries)
-    and its seq."""
+    and its seq. A key the caller has parsed already is not parsed again (each record of a batch)."""
     if keyexpr is None:
         return None, MAX_PAYLOAD_BYTES, None, None
-    parsed = parse_key(keyexpr)
+    parsed = keyexpr if isinstance(keyexpr, ParsedKey) else parse_key(keyexpr)
     if parsed.swarm != swarm:
-        raise ProtocolError(Reason.WRONG_SWARM, f"key {keyexpr!r} is not of swarm {swarm!r}")
+        raise ProtocolError(Reason.WRONG_SWARM, f"key {_key_text(keyexpr)!r} is not of swarm {swarm!r}")
     kinds = MESSAGE_KINDS_OF_KEY.get(parsed.kind)
     if kinds is None:
         raise ProtocolError(Reason.KEY_MISMATCH, f"{parsed.kind.value} keys carry no payload")
     # A sync key names the queryable's owner; the request's author is whoever asks.
     author = None if parsed.kind is KeyKind.SYNC else parsed.agent
     return kinds, MAX_BYTES_OF_KEY[parsed.kind], author, parsed.seq
+
+
+def _key_text(keyexpr: str | ParsedKey | None) -> str:
+    """The key as a rejection's detail shows it (built only then: a batch's records come parsed)."""
+    return build_key(keyexpr) if isinstance(keyexpr, ParsedKey) else str(keyexpr)
 
 
 def _unpack_envelope(signed: bytes) -> tuple[int, MessageKind, str, str, object]:

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from protocol.auth import MAC_BYTES, SwarmKeyError, sign
 from protocol.codec import MAX_BYTES, decode, decode_envelope, encode, encode_map, to_jsonable
 from protocol.errors import ProtocolError, Reason
-from protocol.keys import MAX_SEQ, alive_key, landmark_key, status_key, sync_key
+from protocol.keys import MAX_SEQ, alive_key, landmark_key, parse_key, status_key, sync_key
 from protocol.models import (
     KIND_OF,
     MAX_ORIGINS,
@@ -101,6 +101,11 @@ def test_payload_agrees_with_its_key() -> None:
         with pytest.raises(ProtocolError) as caught:
             decode(data, KEY, swarm=SWARM, keyexpr=keyexpr)
         assert caught.value.reason is reason, keyexpr
+        if reason is not Reason.BAD_KEY:  # the same key parsed beforehand (a batch's records) is judged alike
+            with pytest.raises(ProtocolError) as parsed_first:
+                decode(data, KEY, swarm=SWARM, keyexpr=parse_key(keyexpr))
+            assert (parsed_first.value.reason, parsed_first.value.detail) == (reason, caught.value.detail)
+    assert decode(data, KEY, swarm=SWARM, keyexpr=parse_key(landmark_key(SWARM, "d07", 300))) == example_descriptor()
 
 
 def test_sync_request_is_authored_by_the_requester_not_the_queryable_owner() -> None:

@@ -25,7 +25,7 @@ from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import DRAIN_CHUNK, IncomingQuery, Received, ZenohLink
 from protocol import codec
 from protocol.batch import encode_batch
-from protocol.keys import KeyKind, agent_key, batch_key, digest_key, landmark_key, sync_key
+from protocol.keys import KeyKind, ParsedKey, agent_key, batch_key, digest_key, landmark_key, sync_key
 from protocol.models import Digest, LandmarkDescriptor, SyncRequest
 
 SWARM = "test"
@@ -33,7 +33,7 @@ KEY = b"k" * 32
 OTHER_KEY = b"x" * 32
 
 
-def decode(key: str, payload: bytes) -> object:
+def decode(key: ParsedKey, payload: bytes) -> object:
     return codec.decode(payload, KEY, swarm=SWARM, keyexpr=key)
 
 

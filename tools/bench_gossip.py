@@ -27,7 +27,7 @@ from drone_agent.gossip import GossipConfig, TrickleParams
 from drone_agent.gossip.memory_network import LinkModel, MemoryNetwork
 from drone_agent.runtime.zenoh_config import build_config, loopback_settings
 from drone_agent.runtime.zenoh_link import Received, ZenohLink
-from protocol.keys import parse_key
+from protocol.keys import ParsedKey, parse_key
 
 DESCRIPTOR_BYTES = 600
 FLIGHT_S = 300.0
@@ -165,7 +165,7 @@ async def _link_rate(messages: int, batched: bool, per_put: int = 1) -> tuple[in
         return result
 
 
-def _decode(key: str, payload: bytes) -> object:
+def _decode(key: ParsedKey, payload: bytes) -> object:
     return payload
 
 

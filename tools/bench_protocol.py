@@ -1,7 +1,8 @@
 """Benchmark: descriptor encode+sign and verify+decode, our msgpack codec against pydantic JSON + HMAC.
 
 Both sides sign with the same HMAC-SHA256 and validate into the same frozen model, in the same run;
-prints messages per second, bytes per message and the ratio. Then the wall time of one MAC while
+prints messages per second, bytes per message and the ratio. Then a batch's records decoded on their
+key as parsed once (as the Zenoh link hands them over) against on the key built and parsed again. Then the wall time of one MAC while
 another thread of the process computes (an agent's perception thread): ours against `hmac.digest`, whose
 one-shot C path gives the GIL away on every call. Run: .venv/bin/python tools/bench_protocol.py
 """
@@ -18,6 +19,7 @@ from collections.abc import Callable
 
 from protocol.auth import MAC_BYTES, sign, verify
 from protocol.codec import decode, encode
+from protocol.keys import KeyKind, ParsedKey, build_key
 from protocol.models import LandmarkDescriptor
 
 SWARM = "alpha"
@@ -94,6 +96,12 @@ def main(count: int, repeats: int) -> None:
         one_shot = mac_wall_us(lambda: hmac.digest(key, body, hashlib.sha256), count // 10)
     print(f"MAC beside a busy thread: ours {mine:.1f} us, hmac.digest {one_shot:.1f} us wall per "
           f"message ({one_shot / mine:.0f}x)")
+    keys = [ParsedKey(SWARM, KeyKind.LANDMARK, m.origin, m.seq) for m in messages]
+    as_text = rate(lambda: [decode(d, key, swarm=SWARM, keyexpr=build_key(k)) for d, k in zip(ours, keys)],
+                   count, repeats)
+    parsed_once = rate(lambda: [decode(d, key, swarm=SWARM, keyexpr=k) for d, k in zip(ours, keys)], count, repeats)
+    print(f"a batch's records on their keys: parsed once {parsed_once:,.0f} msg/s, key built and parsed "
+          f"again {as_text:,.0f} msg/s ({parsed_once / as_text:.2f}x)")
 
 
 class busy_thread:

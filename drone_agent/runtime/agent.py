@@ -44,7 +44,7 @@ from drone_agent.runtime.zenoh_link import QUERY_END_MARGIN_S, IncomingQuery, Re
 from protocol import codec, models
 from protocol.auth import load_swarm_key
 from protocol.errors import ProtocolError
-from protocol.keys import KeyKind, image_key, landmark_key, map_key, parse_key, status_key
+from protocol.keys import KeyKind, ParsedKey, image_key, landmark_key, map_key, parse_key, status_key
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -401,7 +401,7 @@ class Agent:
     def _encode(self, message: models.Message) -> bytes:
         return codec.encode(message, self._key, swarm=self.swarm)
 
-    def _decode(self, key: str, payload: bytes) -> models.Message:
+    def _decode(self, key: ParsedKey, payload: bytes) -> models.Message:
         return codec.decode(payload, self._key, swarm=self.swarm, keyexpr=key)
 
     # --- what operators see -------------------------------------------------------------------

@@ -32,7 +32,6 @@ from protocol.keys import (
     alive_key,
     check_id,
     kind_wildcard,
-    landmark_key,
     origin_wildcard,
     parse_key,
     sync_key,
@@ -43,7 +42,7 @@ LOG = logging.getLogger(__name__)
 UNKNOWN_PEER = "?"
 MAX_TRACKED_PEERS = 1024  # forged ids must not grow the per-peer tables without bound
 DRAIN_CHUNK = 16  # messages handled per turn of the loop: a catch-up burst never holds a frame back
-Decoder = Callable[[str, bytes], object]
+Decoder = Callable[[ParsedKey, bytes], object]  # (the key the payload came on, parsed; the payload)
 QUERY_END_MARGIN_S = 5.0
 
 
@@ -346,7 +345,7 @@ class ZenohLink:
         if parsed.kind is KeyKind.BATCH:
             self._handle_batch(parsed, payload)
             return
-        received = self._decoded(parsed, key, payload)
+        received = self._decoded(parsed, payload)
         if received is None:
             return
         if parsed.kind is KeyKind.LANDMARK:
@@ -364,7 +363,7 @@ class ZenohLink:
             return
         for seq, body in records:
             record_key = ParsedKey(parsed.swarm, KeyKind.LANDMARK, parsed.agent, seq)
-            received = self._decoded(record_key, landmark_key(parsed.swarm, parsed.agent, seq), body)
+            received = self._decoded(record_key, body)
             if received is not None:
                 self._listener.landmark_received(received)
 
@@ -409,7 +408,7 @@ class ZenohLink:
     def _accept(self, key: str, payload: bytes) -> Received | None:
         """Parse the key and decode the payload; a rejection is counted and logged, never raised."""
         parsed = self._parsed(key)
-        return None if parsed is None else self._decoded(parsed, key, payload)
+        return None if parsed is None else self._decoded(parsed, payload)
 
     def _parsed(self, key: str) -> ParsedKey | None:
         try:
@@ -418,9 +417,9 @@ class ZenohLink:
             self._reject(error.reason.value, UNKNOWN_PEER, error.detail)
             return None
 
-    def _decoded(self, parsed: ParsedKey, key: str, payload: bytes) -> Received | None:
+    def _decoded(self, parsed: ParsedKey, payload: bytes) -> Received | None:
         try:
-            message = self._decode(key, payload)
+            message = self._decode(parsed, payload)
         except ProtocolError as error:
             self._reject(error.reason.value, parsed.agent, error.detail)
             return None
