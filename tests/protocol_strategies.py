@@ -120,7 +120,8 @@ def example_messages() -> list[Message]:
         Digest(agent="d01", next_seq=12, held={"d01": 11, "d02": 7, "d03": 0}),
         SyncRequest(requester="d01", origin="d02", ranges=(SeqRange(first=0, last=3), SeqRange(first=8, last=9))),
         Status(
-            agent="d01", uptime_s=62.5, own_landmarks=12, peer_landmarks=20, fused_landmarks=25, mapped_landmarks=31,
+            agent="d01", uptime_s=62.5, own_landmarks=12, peer_landmarks=20, fused_landmarks=25,
+            mapped_landmarks=31,
             peers_seen=("d02", "d03"), alignment=Alignment.PARTIAL, consensus_origin="d01",
             aligned_origins=("d01", "d02"), traffic={KeyKind.LANDMARK: Traffic(msgs_in=20, bytes_in=11920)},
             rejected={"bad_mac": 3}, sources={"camera": SourceHealth(ok=True), "mavlink": SourceHealth(ok=False, detail="no heartbeat")},

@@ -50,7 +50,7 @@ def test_status_lists_every_alive_agent_through_the_console_script(swarm: LiveSw
         assert int(cells[1]) >= 1 and int(cells[1]) <= truth[agent].own_landmarks  # counts only grow
         assert int(cells[4]) <= truth[agent].own_landmarks + truth[agent].peer_landmarks  # the map's landmarks
         assert cells[5] == "1"  # peers seen: the other agent
-        assert len(cells[8]) == 16 and set(cells[7]) <= set("0123456789abcdef")  # the map hash
+        assert len(cells[8]) == 16 and set(cells[8]) <= set("0123456789abcdef")  # the map hash
         assert cells[-3].startswith("camera:") and cells[-2].startswith("mavlink:")
 
 
