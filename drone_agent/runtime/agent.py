@@ -44,7 +44,7 @@ from drone_agent.runtime.zenoh_link import QUERY_END_MARGIN_S, IncomingQuery, Re
 from protocol import codec, models
 from protocol.auth import load_swarm_key
 from protocol.errors import ProtocolError
-from protocol.keys import KeyKind, ParsedKey, image_key, landmark_key, map_key, parse_key, status_key
+from protocol.keys import KeyKind, ParsedKey, image_key, map_key, parse_key, status_key
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -217,7 +217,7 @@ class Agent:
         for held in store.all_landmarks():
             try:
                 record = codec.decode(held.blob, self._key, swarm=self.swarm,
-                                      keyexpr=landmark_key(self.swarm, held.origin, held.seq))
+                                      keyexpr=ParsedKey(self.swarm, KeyKind.LANDMARK, held.origin, held.seq))
             except ProtocolError as error:
                 log.error("state holds an unreadable record %s/%d: %s", held.origin, held.seq, error)
                 continue
