@@ -8,13 +8,15 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import PIPE_BYTES, MapBuilding, MapWorker, Setup, landmark_row, widen_pipe
+from drone_agent.runtime.map_worker import (PIPE_BYTES, MapBuilding, MapWorker, Setup, landmark_row, to_map_landmark,
+                                           to_map_landmarks, widen_pipe)
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -187,3 +189,13 @@ def test_widening_what_is_not_a_pipe_changes_nothing(tmp_path: Path) -> None:
         widen_pipe(plain)  # no error: a narrow pipe, or none, is only slower
         plain.write(b"still a file")
     assert (tmp_path / "plain").read_bytes() == b"still a file"
+
+
+def test_rows_taken_as_one_batch_are_the_landmarks_taken_one_by_one_and_a_short_histogram_is_named() -> None:
+    rows = [("d001", 3, (1.0, -2.0, 0.5), 1.5, "hsv888", bytes(range(256)) * 2),
+            ("d000", 9, (0.0, 4.0, 0.0), 2.0, "hsv888", bytes(512))]
+    one_by_one = [MapLandmark(o, q, np.array(p), np.frombuffer(h, dtype=np.uint8)) for o, q, p, _, _, h in rows]
+    assert to_map_landmarks(rows) == one_by_one == [to_map_landmark(row) for row in rows]
+    assert to_map_landmark(rows[0][:4] + ("rgb444", bytes(64))) is None
+    with pytest.raises(ValueError, match="d000/9: histogram must be 512 bytes, got 511"):
+        to_map_landmarks([rows[0], rows[1][:5] + (bytes(511),)])

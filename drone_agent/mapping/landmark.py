@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,7 @@ class MapLandmark:
     histogram: np.ndarray
 
     def __post_init__(self) -> None:
-        if not isinstance(self.origin, str) or not _ORIGIN_ID.match(self.origin):
+        if not _is_origin_id(self.origin):
             raise ValueError(f"origin must match [a-z0-9_-]{{1,64}}, got {self.origin!r}")
         if isinstance(self.seq, bool) or not isinstance(self.seq, (int, np.integer)) or self.seq < 0:
             raise ValueError(f"seq must be a non-negative int, got {self.seq!r}")
@@ -56,3 +57,44 @@ class MapLandmark:
 
     def __hash__(self) -> int:
         return hash(self.key)
+
+
+def landmark_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray,
+                   histograms: np.ndarray) -> list[MapLandmark]:
+    """MapLandmark(origins[i], seqs[i], positions[i], histograms[i]) for every i, checked over whole arrays.
+
+    Each landmark's position and histogram are read-only rows of one copy of the batch's arrays, not a
+    copy each: a map worker takes thousands of landmarks at once, and one by one they cost 15 µs each.
+    A batch with any bad row is built one by one instead, so the constructor's error names it.
+    """
+    positions = np.array(positions, dtype=np.float64)
+    histograms = np.array(histograms)
+    if not _valid_batch(origins, seqs, positions, histograms):
+        return [MapLandmark(*fields) for fields in zip(origins, seqs, positions, histograms, strict=True)]
+    positions.setflags(write=False)
+    histograms.setflags(write=False)
+    return [_checked(*fields) for fields in zip(origins, seqs, positions, histograms)]
+
+
+def _valid_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray, histograms: np.ndarray) -> bool:
+    """What MapLandmark checks of one landmark, for every row at once (only plain ints for seqs)."""
+    count = len(origins)
+    return (len(seqs) == count and positions.shape == (count, 3)
+            and histograms.dtype == np.uint8 and histograms.shape == (count, HISTOGRAM_BINS)
+            and all(isinstance(origin, str) for origin in origins) and all(map(_is_origin_id, set(origins)))
+            and all(type(seq) is int and seq >= 0 for seq in seqs)
+            and bool(np.isfinite(positions).all()) and float(np.abs(positions).max(initial=0.0)) <= MAX_ABS_POSITION_M)
+
+
+def _is_origin_id(origin: object) -> bool:
+    return isinstance(origin, str) and _ORIGIN_ID.match(origin) is not None
+
+
+def _checked(origin: str, seq: int, position: np.ndarray, histogram: np.ndarray) -> MapLandmark:
+    """A landmark from fields landmark_batch has checked and frozen: no second check, no copy."""
+    landmark = object.__new__(MapLandmark)
+    object.__setattr__(landmark, "origin", origin)
+    object.__setattr__(landmark, "seq", seq)
+    object.__setattr__(landmark, "position", position)
+    object.__setattr__(landmark, "histogram", histogram)
+    return landmark

@@ -31,6 +31,7 @@ import numpy as np
 from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, Model, PairStats
 from drone_agent.mapping.frame_graph import OriginFrame
 from drone_agent.mapping.hints import PairHint
+from drone_agent.mapping.landmark import HISTOGRAM_BINS, landmark_batch
 from drone_agent.runtime.logging_setup import configure_logging
 from protocol import codec, models
 from protocol.wire import FusedRow
@@ -89,10 +90,17 @@ def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
 
 def to_map_landmark(row: LandmarkRow) -> MapLandmark | None:
     """The mapping layer's view of a descriptor; None for histogram schemes the map cannot compare."""
-    origin, seq, position, _sigma, scheme, histogram = row
-    if scheme != MAP_SCHEME:
-        return None
-    return MapLandmark(origin, seq, np.array(position, dtype=np.float64), np.frombuffer(histogram, dtype=np.uint8))
+    return to_map_landmarks([row])[0] if row[4] == MAP_SCHEME else None
+
+
+def to_map_landmarks(rows: Sequence[LandmarkRow]) -> list[MapLandmark]:
+    """The mapping layer's view of rows of MAP_SCHEME, built as one batch (landmark_batch)."""
+    for origin, seq, _position, _sigma, _scheme, histogram in rows:
+        if len(histogram) != HISTOGRAM_BINS:  # joined, it would shift the bins of every row after it
+            raise ValueError(f"landmark {origin}/{seq}: histogram must be {HISTOGRAM_BINS} bytes, got {len(histogram)}")
+    return landmark_batch([row[0] for row in rows], [row[1] for row in rows],
+                          np.array([row[2] for row in rows], dtype=np.float64).reshape(-1, 3),
+                          np.frombuffer(b"".join(row[5] for row in rows), dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
 
 
 @dataclass(frozen=True)
@@ -158,19 +166,19 @@ class MapBuilding:
     def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
         """Take a batch in and rebuild."""
         started, started_cpu = time.perf_counter(), time.process_time()
-        landmarks, sigma_changed = [], False
+        mapped, sigma_changed = [], False
         for row in rows:
-            landmark = to_map_landmark(row)
-            if landmark is None:
+            if row[4] != MAP_SCHEME:
                 if row[4] not in self._unsupported:
                     self._unsupported.add(row[4])
                     log.warning("landmarks of histogram scheme %r are held but not mapped (the map compares %s)",
                                 row[4][:32], MAP_SCHEME)
                 continue
-            sigma_changed = sigma_changed or self._sigmas.get(landmark.key) != row[3]
-            self._sigmas[landmark.key] = row[3]
-            landmarks.append(landmark)
-        self._held += self._builder.add(landmarks)
+            key = (row[0], row[1])
+            sigma_changed = sigma_changed or self._sigmas.get(key) != row[3]
+            self._sigmas[key] = row[3]
+            mapped.append(row)
+        self._held += self._builder.add(to_map_landmarks(mapped))
         self._builder.add_hints(hints)
         built = self._builder.build()
         if self._served is None or self._served[0] is not built or sigma_changed:
