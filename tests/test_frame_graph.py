@@ -59,7 +59,10 @@ def test_weak_edges_join_the_tree_only_where_no_strong_edge_does() -> None:
     assert tree == {("a", "c"), ("b", "c"), ("c", "d")}
 
 
-def test_bridges_are_the_weak_edges_on_no_loop() -> None:
-    joins = [("a", "b", True), ("b", "c", False), ("a", "c", True), ("c", "d", True), ("d", "e", False)]
+def test_bridges_are_the_weak_edges_on_no_loop_between_origins_with_other_edges() -> None:
+    """c-d joins two groups; e-f and g-h are f's, g's and h's only edges: a leaf's loose heading misplaces
+    only that leaf."""
+    joins = [("a", "b", True), ("b", "c", False), ("a", "c", True), ("c", "d", True), ("d", "e", False),
+             ("e", "f", True), ("g", "h", True)]
     edges = [Edge(a, b, 5, RigidTransform.identity(), weak=weak) for a, b, weak in joins]
-    assert [(e.a, e.b) for e in bridges("abcde", edges)] == [("c", "d")]
+    assert [(e.a, e.b) for e in bridges("abcdefgh", edges)] == [("c", "d")]

@@ -94,21 +94,34 @@ def test_a_pair_hundreds_of_metres_off_is_the_one_dropped_not_the_right_ones_it_
         assert errors(frames, name)[0] < 0.5 and errors(frames, name)[1] < 2.0, name
 
 
-def test_a_weak_pair_stays_only_on_a_loop_that_checks_it() -> None:
-    """Alone, a weak pair (a loose heading) is dropped and its origin left out; where another pair
-    closes a loop through it, the joint fit checks it and it places its origin."""
+def test_a_weak_pair_between_two_groups_stays_only_on_a_loop_that_checks_it() -> None:
+    """A weak pair (a loose heading) joining a-b to c-d is dropped and c-d left out; where another pair
+    closes a loop through it, the joint fit checks it and it places c and d."""
+    rng = np.random.default_rng(4)
+    strong = [Edge("a", "b", 40, b_from_a("a", "b")), Edge("c", "d", 40, b_from_a("c", "d"))]
+    weak_bc = Edge("b", "c", 40, b_from_a("b", "c", 2.0), weak=True)
+    found = {(e.a, e.b): matches(rng, e.a, e.b, 0.5) for e in (*strong, weak_bc)}
+    frames, dropped = place_and_refine("abcd", [*strong, weak_bc], found, tolerance_m=8.0)
+    assert dropped == [(("b", "c"), UNCORROBORATED)]
+    assert frames["c"].root == frames["d"].root == "c" and frames["b"].root == "a"
+    weak_ad = Edge("a", "d", 30, b_from_a("a", "d", -2.0), weak=True)
+    found[("a", "d")] = matches(rng, "a", "d", 0.5)
+    frames, dropped = place_and_refine("abcd", [*strong, weak_bc, weak_ad], found, tolerance_m=8.0)
+    assert dropped == [] and frames["c"].root == frames["d"].root == "a"
+    for name in "cd":
+        assert errors(frames, name)[0] < 0.2 and errors(frames, name)[1] < 1.0, name
+
+
+def test_a_weak_pair_that_is_its_origins_only_pair_places_that_origin() -> None:
+    """c has no pair but the weak b-c: it is placed through it (its heading as loose as the pair's),
+    and a and b stay where their own pair puts them."""
     rng = np.random.default_rng(4)
     strong = Edge("a", "b", 40, b_from_a("a", "b"))
-    weak_bc = Edge("b", "c", 40, b_from_a("b", "c", 2.0), weak=True)
+    weak_bc = Edge("b", "c", 40, b_from_a("b", "c", 1.2), weak=True)
     found = {(e.a, e.b): matches(rng, e.a, e.b, 0.5) for e in (strong, weak_bc)}
     frames, dropped = place_and_refine("abc", [strong, weak_bc], found, tolerance_m=8.0)
-    assert dropped == [(("b", "c"), UNCORROBORATED)]
-    assert frames["c"].root == "c" and frames["b"].root == "a"
-    weak_ac = Edge("a", "c", 30, b_from_a("a", "c", -2.0), weak=True)
-    found[("a", "c")] = matches(rng, "a", "c", 0.5)
-    frames, dropped = place_and_refine("abc", [strong, weak_bc, weak_ac], found, tolerance_m=8.0)
-    assert dropped == [] and frames["c"].root == "a"
-    assert errors(frames, "c")[0] < 0.2 and errors(frames, "c")[1] < 1.0
+    assert dropped == [] and frames["c"].root == frames["b"].root == "a"
+    assert errors(frames, "b")[0] < 0.2 and abs(errors(frames, "c")[0] - 1.2) < 0.2
 
 
 def test_other_places_among_a_pairs_inliers_do_not_pull_the_frames() -> None:

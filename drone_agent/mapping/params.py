@@ -19,7 +19,8 @@ class MappingParams:
     yield (a contrario test); math.inf turns the test off and leaves min_inliers alone to decide.
     max_yaw_sigma_deg refuses pairs whose matches pin the heading down too loosely (a shared corner);
     math.inf (the default) leaves it to the other tests. Up to weak_yaw_sigma_deg (if set) such a pair
-    is accepted as weak instead: it stays in the map only where accepted pairs close a loop through it.
+    is accepted as weak instead: it stays in the map only where accepted pairs close a loop through it,
+    or where it is the only pair of one of its origins (frame_graph.bridges).
     max_landmarks_per_origin caps what one (possibly hostile) origin can cost: its lowest seqs are used.
     """
 

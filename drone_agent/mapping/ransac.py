@@ -30,7 +30,7 @@ TOO_FEW_INLIERS = "too_few_inliers"
 NOT_SIGNIFICANT = "not_significant"
 ILL_CONDITIONED = "ill_conditioned"
 ACCEPTED = "accepted"
-WEAK = "weak"  # accepted, but its heading is loose: the map keeps it only where a loop corroborates it
+WEAK = "weak"  # accepted, but its heading is loose: kept where a loop corroborates it or it is a leaf's only pair
 
 DISTANCE_BLOCK = 256  # rows of candidate distances computed at once (float64 scratch: 2 x 256 x n)
 

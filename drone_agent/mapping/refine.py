@@ -3,8 +3,8 @@
 The spanning tree places each origin through one chain, so chain errors add up; where accepted pairs
 close loops, a least-squares fit of all frames to all inlier matches at once spreads them out. A pair
 that the joint fit cannot reconcile with the others (a wrong transform that passed its own test) is
-dropped, worst first, and the fit is redone without it; so is a weak pair on no loop, which nothing
-could check. Pure and deterministic: sorted inputs only.
+dropped, worst first, and the fit is redone without it; so is a weak pair on no loop between two
+groups, which nothing could check (see frame_graph.bridges). Pure and deterministic: sorted inputs only.
 
 Which pairs to drop is decided by plain least squares, which spreads a wrong pair's pull over the
 others so that the wrong one stands out, unless a pair is grossly off (see GROSS_FACTOR). The frames
@@ -39,7 +39,7 @@ GROSS_FACTOR = 3.0
 NARROWING_SCALES_M = (300.0, 100.0, 30.0, 10.0, ROBUST_SCALE_M)
 NARROWING_ROUNDS = 3  # per scale before the last: enough to change basins, not to converge
 INCONSISTENT = "inconsistent"  # accepted alone, but irreconcilable with the other pairs' matches
-UNCORROBORATED = "uncorroborated"  # weak, and on no loop of accepted pairs that could check it
+UNCORROBORATED = "uncorroborated"  # weak, joining two groups, on no loop of accepted pairs that could check it
 Dropped = list[tuple[tuple[str, str], str]]
 
 
@@ -190,7 +190,7 @@ def place_and_refine(names: Sequence[str], edges: Sequence[Edge], matches: Mappi
                      tolerance_m: float) -> tuple[dict[str, OriginFrame], Dropped]:
     """Frames along the strongest chains, refined jointly where accepted pairs close loops.
 
-    A weak pair on no loop is dropped first (UNCORROBORATED). Then the worst pair that cannot be
+    A weak pair on no loop between two groups is dropped first (UNCORROBORATED). Then the worst pair that cannot be
     reconciled with the others (INCONSISTENT): one grossly off (GROSS_FACTOR), else the one whose RMS
     under plain least squares most exceeds `tolerance_m`; the origins are placed again without it,
     and so on. Once every pair is reconciled, the frames are refitted robustly. Components whose

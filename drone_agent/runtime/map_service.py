@@ -32,7 +32,8 @@ Matches = tuple[tuple[int, int], ...]
 # 25-drone runs unchanged (0.01 put a 5-drone origin 1.5 deg off instead of 0.6).
 MAX_FALSE_ALARMS = 0.05
 # Pairs whose matches pin the heading to 1-1.5 deg (the strip two neighbours share) are weak: kept
-# only on a loop of accepted pairs that checks them. Rebuilt offline from fifteen runs' records, every
+# only on a loop of accepted pairs that checks them, or as an origin's only pair (see
+# frame_graph.bridges). Rebuilt offline from fifteen runs' records, every
 # pair searched by one builder (the runs' own hints had no weak pairs), against refusing them: frames
 # off by over 5 deg or 10 m 35 -> 8, origins aligned 589 -> 611 (most in two runs cut short), the
 # worst frame's translation lower in 12 runs and 0.1 m higher in one. Accepting them outright instead
