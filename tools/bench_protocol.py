@@ -1,10 +1,11 @@
 """Benchmark: descriptor encode+sign and verify+decode, our msgpack codec against pydantic JSON + HMAC.
 
 Both sides sign with the same HMAC-SHA256 and validate into the same frozen model, in the same run;
-prints messages per second, bytes per message and the ratio. Then a batch's records decoded on their
-key as parsed once (as the Zenoh link hands them over) against on the key built and parsed again. Then the wall time of one MAC while
+prints messages per second, bytes per message and the ratio. Then the wall time of one MAC while
 another thread of the process computes (an agent's perception thread): ours against `hmac.digest`, whose
-one-shot C path gives the GIL away on every call. Run: .venv/bin/python tools/bench_protocol.py
+one-shot C path gives the GIL away on every call. Then a batch's records decoded on their key as parsed
+once (as the Zenoh link hands them over) against on the key built and parsed again.
+Run: .venv/bin/python tools/bench_protocol.py
 """
 from __future__ import annotations
 
