@@ -77,7 +77,10 @@ def landmark_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.nd
 
 
 def _valid_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray, histograms: np.ndarray) -> bool:
-    """What MapLandmark checks of one landmark, for every row at once (only plain ints for seqs)."""
+    """What MapLandmark checks of one landmark, for every row at once (only plain ints for seqs).
+
+    Each distinct origin is matched once; all must be strings first, or set() would raise on one.
+    """
     count = len(origins)
     return (len(seqs) == count and positions.shape == (count, 3)
             and histograms.dtype == np.uint8 and histograms.shape == (count, HISTOGRAM_BINS)
