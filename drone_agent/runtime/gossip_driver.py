@@ -66,21 +66,19 @@ class GossipDriver:
         """Our own landmark, already committed to state: hold it, and publish it with the others added
         in this turn of the loop (a commit group), as one batch."""
         self.core.add_local(seq, payload, self._now())
-        if not self._kick_scheduled and self._loop is not None:
-            self._kick_scheduled = True
-            self._loop.call_soon(self._scheduled_kick)
+        self._kick_soon()
 
     # --- LinkListener -------------------------------------------------------------------------
 
     def landmark_received(self, received: Received) -> None:
         self._take_landmark(received)
-        self._kick()
+        self._kick_soon()
 
     def digest_received(self, received: Received) -> None:
         digest = received.message
         if isinstance(digest, Digest):
             self.core.receive_digest(digest.agent, digest.held, self._now())
-            self._kick()
+            self._kick_soon()
 
     def peer_changed(self, peer: str, alive: bool) -> None:
         if alive:
@@ -95,11 +93,11 @@ class GossipDriver:
     def _now() -> float:
         return asyncio.get_running_loop().time()
 
-    def _take_landmark(self, received: Received) -> None:
+    def _take_landmark(self, received: Received, *, fetched: bool = False) -> None:
         key = received.key
         if not isinstance(received.message, (LandmarkDescriptor, PairHint)) or key.seq is None:
             return
-        if self.core.receive_landmark(key.agent, key.seq, received.payload, self._now()):
+        if self.core.receive_landmark(key.agent, key.seq, received.payload, self._now(), fetched=fetched):
             self._on_new_landmark(received)
 
     def _serve_sync(self, query: IncomingQuery) -> list[tuple[str, bytes]]:
@@ -111,6 +109,12 @@ class GossipDriver:
             (landmark_key(self._swarm, request.origin, seq), payload)
             for seq, payload in self.core.serve_sync(request.origin, ranges)
         ]
+
+    def _kick_soon(self) -> None:
+        """Kick once this turn of the loop is over: a drained batch of records costs one kick, not one each."""
+        if not self._kick_scheduled and self._loop is not None:
+            self._kick_scheduled = True
+            self._loop.call_soon(self._scheduled_kick)
 
     def _scheduled_kick(self) -> None:
         self._kick_scheduled = False
@@ -170,7 +174,7 @@ class GossipDriver:
             LOG.info("fetch from %s for %s ended early: %s", fetch.peer, fetch.origin, error)
             return
         for received in replies:
-            self._take_landmark(received)
+            self._take_landmark(received, fetched=True)
         self.core.fetch_finished(fetch.peer, fetch.origin, self._now())
         self._kick()
 
