@@ -39,7 +39,7 @@ def _pump(a: GossipCore, b: GossipCore, until: float, lose_publishes: bool = Fal
                         other.receive_digest(me, action.version_vector, now)
                     elif isinstance(action, Fetch):
                         for seq, payload in other.serve_sync(action.origin, action.ranges):
-                            core.receive_landmark(action.origin, seq, payload, now)
+                            core.receive_landmark(action.origin, seq, payload, now, fetched=True)
                         core.fetch_finished(action.peer, action.origin, now)
         deadlines = [t for c in cores.values() if (t := c.get_timer()) is not None]
         if not deadlines or min(deadlines) > until:
@@ -83,22 +83,23 @@ def test_add_local_publishes_once_and_receive_tells_new_from_duplicate() -> None
 
 def test_a_digest_gap_is_fetched_as_ranges_from_one_advertiser_and_retried_elsewhere() -> None:
     core = GossipCore("me", random.Random(7), 0.0, FAST)
-    for seq in (0, 1, 4):
+    for seq in (0, 1):
         core.restore("x", seq, b"p")
+    core.receive_landmark("x", 4, b"p", 0.0)  # x's last put: its stream is silent from then on
     for peer in ("p1", "p2", "p3"):
-        core.peer_up(peer, 0.0)
-        core.receive_digest(peer, {"x": 9}, 0.0)
+        core.peer_up(peer, 5.0)
+        core.receive_digest(peer, {"x": 9}, 5.0)
     fetches = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert len(fetches) == 1
     first = fetches[0]
     assert first.origin == "x" and first.ranges == ((2, 3), (5, 9))
     # The asked peer answers only part: the rest goes to a different advertiser at once.
-    core.receive_landmark("x", 2, b"p", 0.5)
-    core.fetch_finished(first.peer, "x", 0.6)
+    core.receive_landmark("x", 2, b"p", 5.5, fetched=True)
+    core.fetch_finished(first.peer, "x", 5.6)
     retry = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert len(retry) == 1 and retry[0].peer != first.peer and retry[0].ranges == ((3, 3), (5, 9))
     # That one never answers: after the timeout a third advertiser is asked.
-    core.handle_timer(0.6 + FAST.fetch_timeout)
+    core.handle_timer(5.6 + FAST.fetch_timeout)
     third = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert len(third) == 1 and third[0].peer not in {retry[0].peer}
     assert core.counters["fetch.incomplete"] == 1 and core.counters["fetch.timeout"] == 1
@@ -108,10 +109,11 @@ def test_only_one_advertiser_that_fails_is_asked_again_after_a_hold_off_not_in_a
     core = GossipCore("me", random.Random(8), 0.0, FAST)
     core.peer_up("p", 0.0)
     core.receive_digest("p", {"x": 3}, 0.0)
+    core.handle_timer(FAST.fresh_s)  # x, first heard of, has put nothing since
     (fetch,) = [a for a in _drain(core) if isinstance(a, Fetch)]
-    core.fetch_finished("p", "x", 0.1)
+    core.fetch_finished("p", "x", 4.1)
     assert not [a for a in _drain(core) if isinstance(a, Fetch)]
-    core.handle_timer(0.1 + FAST.fetch_timeout)
+    core.handle_timer(4.1 + FAST.fetch_timeout)
     again = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert again == [fetch]
 
@@ -121,11 +123,12 @@ def test_a_peer_going_down_hands_its_fetch_to_another_and_is_never_asked_again()
     for peer in ("p1", "p2"):
         core.peer_up(peer, 0.0)
         core.receive_digest(peer, {"x": 1}, 0.0)
+    core.handle_timer(FAST.fresh_s)
     (fetch,) = [a for a in _drain(core) if isinstance(a, Fetch)]
-    core.peer_down(fetch.peer, 0.2)
+    core.peer_down(fetch.peer, 4.2)
     (moved,) = [a for a in _drain(core) if isinstance(a, Fetch)]
     assert moved.peer != fetch.peer and moved.ranges == ((0, 1),)
-    core.peer_down(moved.peer, 0.3)
+    core.peer_down(moved.peer, 4.3)
     assert not [a for a in _drain(core) if isinstance(a, Fetch)]
     assert core.fetches_in_flight == 0
 
@@ -138,6 +141,35 @@ def test_a_later_seq_from_its_origin_reveals_a_lost_one_without_waiting_for_a_di
     assert [a for a in _drain(core) if isinstance(a, Fetch)] == [Fetch("x", "x", ((1, 1),))]
 
 
+def test_seqs_past_the_last_held_are_left_to_the_origins_puts_until_they_stop_for_fresh_s() -> None:
+    core = GossipCore("me", random.Random(12), 0.0, FAST)
+    for peer in ("x", "p"):
+        core.peer_up(peer, 0.0)
+    core.receive_landmark("x", 0, b"0", 1.0)
+    core.receive_digest("p", {"x": 5}, 1.5)  # p is ahead of x's puts to us: they are on their way
+    core.receive_landmark("x", 1, b"1", 2.0)
+    core.handle_timer(1.99 + FAST.fresh_s)
+    assert not [a for a in _drain(core) if isinstance(a, Fetch)]
+    core.handle_timer(2.0 + FAST.fresh_s)  # x's last put, fresh_s ago: what is left was lost
+    (fetch,) = [a for a in _drain(core) if isinstance(a, Fetch)]
+    assert fetch.ranges == ((2, 5),)
+
+
+def test_what_a_fetch_brings_is_not_the_origins_stream_the_rest_is_asked_at_once() -> None:
+    config = GossipConfig(trickle=FAST.trickle, fetch_timeout=FAST.fetch_timeout, max_fetch_items=2)
+    core = GossipCore("me", random.Random(13), 0.0, config)
+    core.peer_up("p", 0.0)
+    core.receive_digest("p", {"x": 5}, 0.0)
+    core.handle_timer(config.fresh_s)
+    (first,) = [a for a in _drain(core) if isinstance(a, Fetch)]
+    assert first.ranges == ((0, 1),)
+    for seq in (0, 1):
+        core.receive_landmark("x", seq, b"p", 4.5, fetched=True)
+    core.fetch_finished("p", "x", 4.6)
+    (second,) = [a for a in _drain(core) if isinstance(a, Fetch)]
+    assert second.ranges == ((2, 3),)
+
+
 def test_trickle_digests_slow_down_when_consistent_and_speed_up_when_a_peer_lacks_ours() -> None:
     a, b = _pair(seed=2)
     _pump(a, b, until=60.0)
@@ -145,7 +177,9 @@ def test_trickle_digests_slow_down_when_consistent_and_speed_up_when_a_peer_lack
     assert quiet <= 12  # 60 s at Imax 8 s: about one per interval between the two, not one per second
     a.add_local(0, b"new", 60.0)
     _drain(a)  # lost publish
-    b.receive_digest("a", a.version_vector(), 60.1)  # b hears it is behind: it fetches
+    b.receive_digest("a", a.version_vector(), 60.1)  # b hears it is behind: a's put may be on its way
+    assert not [x for x in _drain(b) if isinstance(x, Fetch)]
+    b.handle_timer(60.1 + FAST.fresh_s)  # none came: b fetches
     assert [x for x in _drain(b) if isinstance(x, Fetch)] == [Fetch("a", "a", ((0, 0),))]
     a.receive_digest("b", b.version_vector(), 64.5)  # a hears b still lacks it after fresh_s: back to Imin
     assert a.get_timer() is not None and a.get_timer() <= 65.5
@@ -163,6 +197,35 @@ def test_a_peer_lacking_only_what_just_arrived_is_no_news_until_it_had_time_to_g
     assert _digests_sent_until(core, 20.5) == 1
     core.receive_digest("q", {}, 20.6)  # a peer lacking x:0, held since start-up, is news at once
     assert _digests_sent_until(core, 21.6) == 1
+
+
+def _digests_while_a_peer_lacks_ours(core: GossipCore, seconds: int, puts_from: str | None) -> int:
+    """Digests sent over `seconds` while every second a peer shows it lacks what we hold (and, if
+    `puts_from`, that peer puts a record)."""
+    sent = 0
+    for t in range(seconds):
+        if puts_from is not None:
+            core.receive_landmark(puts_from, t, b"p", float(t))
+        core.receive_digest("p0", {}, float(t))
+        sent += _digests_sent_until(core, t + 1.0)
+    return sent
+
+
+def test_while_puts_flow_digests_stretch_with_the_swarm_and_once_they_stop_imin_is_back() -> None:
+    config = GossipConfig(trickle=TrickleParams(imin=1.0, imax=64.0, k=1), fresh_s=4.0, peers_per_imin=4)
+    counts = {}
+    for puts_from in (None, "p1"):
+        core = GossipCore("me", random.Random(20), 0.0, config)
+        core.restore("x", 0, b"p")
+        for i in range(12):  # 12 live peers: Imin x 3 while puts flow
+            core.peer_up(f"p{i}", 0.0)
+        counts[puts_from] = _digests_while_a_peer_lacks_ours(core, 60, puts_from)
+    assert 50 <= counts[None] <= 61  # reset to Imin = 1 s all along: one a second
+    assert counts["p1"] <= 25  # Imin 3 s
+    # The puts stopped at t = 59: fresh_s later the interval is back to Imin, and a digest follows.
+    _digests_sent_until(core, 63.0)
+    assert core.get_timer() >= 63.5
+    assert _digests_sent_until(core, 64.0) == 1
 
 
 def test_serve_sync_answers_only_what_is_held_and_bounds_hostile_ranges() -> None:
@@ -290,6 +353,7 @@ def test_a_digest_covering_ours_is_pulled_from_without_a_reset_one_lacking_ours_
     core.restore("x", 0, b"p")
     _digests_sent_until(core, 15.0)  # intervals 1, 2, 4, 8: the current one runs 15..23
     core.receive_digest("p", heard, 15.0)
+    assert _digests_sent_until(core, 16.0) == (1 if resets else 0)
+    core.handle_timer(15.0 + config.fresh_s)  # no put came from x or y meanwhile
     fetched = {a.origin for a in _drain(core) if isinstance(a, Fetch)}
     assert fetched == set(heard)
-    assert _digests_sent_until(core, 16.0) == (1 if resets else 0)

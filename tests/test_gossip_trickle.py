@@ -53,6 +53,21 @@ def test_inconsistency_resets_to_imin_but_not_when_already_there() -> None:
     assert timer.get_timer() == deadline
 
 
+def test_a_stretch_takes_effect_at_the_next_doubling_or_reset_and_imax_follows_a_longer_imin() -> None:
+    timer = TrickleTimer(TrickleParams(imin=1.0, imax=4.0, k=1), random.Random(7), now=0.0)
+    timer.stretch(10.0)
+    assert timer.interval == 1.0  # the current interval goes on
+    _run(timer, until=1.0)
+    assert timer.interval == 10.0  # doubling gives at least the stretched Imin, and Imax is raised to it
+    _run(timer, until=31.0)
+    assert timer.interval == 10.0
+    timer.stretch(1.0)
+    timer.hear_inconsistent(now=31.5)  # back to the configured Imin
+    assert timer.interval == 1.0 and 32.0 <= timer.get_timer() < 32.5
+    with pytest.raises(ValueError):
+        timer.stretch(0.5)
+
+
 def test_late_handling_catches_up_without_a_burst() -> None:
     timer = TrickleTimer(TrickleParams(imin=1.0, imax=4.0, k=1), random.Random(6), now=0.0)
     sends = sum(timer.handle_timer(1000.0) for _ in range(3))

@@ -3,11 +3,15 @@
 Pure (aioquic-style): no sockets, no clock, no global RNG. Inputs are method calls that take `now`;
 outputs are `Publish` / `SendDigest` / `Fetch` events drained with `next_action()`, and `get_timer()`
 says when `handle_timer(now)` wants to run. Payloads are opaque bytes: the core never decodes them.
-Digests are scheduled by Trickle; gaps are fetched as ranges from ONE peer known to hold them.
+Digests are scheduled by Trickle; gaps are fetched as ranges from ONE peer known to hold them. An
+origin's puts reach a peer in order, so a seq missing below one held was lost and is fetched at once,
+while seqs past the last one held are left to the origin's stream until it falls silent: on 50 drones
+sharing two cores, fetching every gap a digest showed fetched 28,000 records, each also put.
 """
 from __future__ import annotations
 
 import bisect
+import math
 import random
 from collections import Counter, deque
 from collections.abc import Mapping
@@ -26,18 +30,25 @@ class GossipConfig:
     trickle: TrickleParams = field(default_factory=TrickleParams)
     fetch_timeout: float = 3.0
     # A peer lacking only what we got in the last fresh_s seconds is no news: the put is on its way.
+    # Likewise what an origin published past the last seq we hold of it, while its puts keep coming.
     fresh_s: float = 4.0
     max_fetch_items: int = 256
     max_sync_items: int = 256
     max_sync_ranges: int = 64  # per query, asked or served (protocol's MAX_SYNC_RANGES)
     max_digest_origins: int = 4096
+    # While puts flow (one came in the last fresh_s), a lost one shows as a hole in its origin's stream
+    # and digests are little use: with more live peers than this, Imin then stretches by peers /
+    # peers_per_imin, so an agent hears about this many digests per Imin in a swarm of any size (50
+    # flying drones each heard six a second and spent a fifth of their loop on them). Once puts stop,
+    # digests are what finds a lost tail: Imin is back to its own, and the interval with it.
+    peers_per_imin: int = 4
 
     def __post_init__(self) -> None:
         if self.fetch_timeout <= 0:
             raise ValueError(f"fetch_timeout must be > 0, got {self.fetch_timeout}")
         if self.fresh_s < 0:
             raise ValueError(f"fresh_s must be >= 0, got {self.fresh_s}")
-        for name in ("max_fetch_items", "max_sync_items", "max_sync_ranges", "max_digest_origins"):
+        for name in ("max_fetch_items", "max_sync_items", "max_sync_ranges", "max_digest_origins", "peers_per_imin"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -65,6 +76,11 @@ class GossipCore:
         self._rng = rng
         self._held: dict[str, dict[int, bytes]] = {}
         self._contiguous: dict[str, int] = {}
+        self._highest: dict[str, int] = {}  # per origin, the highest seq held
+        self._streamed: dict[str, float] = {}  # per origin, when its stream last brought us a record
+        self._last_put = -math.inf  # when any origin's stream last did
+        self._stretched = False
+        self._stream_checks: dict[str, float] = {}  # per origin, when to look again at a tail left to it
         self._advertised: dict[str, dict[str, int]] = {}
         self._offered: dict[str, int] = {}  # per origin, the highest seq any peer ever advertised
         self._up: set[str] = set()
@@ -133,6 +149,7 @@ class GossipCore:
                 self.counters["reject.conflicting_payload"] += 1
             return False
         seqs[seq] = payload
+        self._highest[origin] = max(self._highest.get(origin, -1), seq)
         top = self._contiguous.get(origin, -1)
         while top + 1 in seqs:
             top += 1
@@ -141,11 +158,13 @@ class GossipCore:
 
     # --- inputs from peers --------------------------------------------------------------------
 
-    def receive_landmark(self, origin: str, seq: int, payload: bytes, now: float) -> bool:
-        """A landmark from a put or a fetch reply; True when new (the caller stores it), else False."""
+    def receive_landmark(self, origin: str, seq: int, payload: bytes, now: float, *, fetched: bool = False) -> bool:
+        """A landmark from a put, or a fetch reply when `fetched`; True when new (the caller stores it)."""
         if not (is_valid_id(origin) and is_valid_seq(seq) and isinstance(payload, bytes)):
             self.counters["reject.bad_landmark"] += 1
             return False
+        if not fetched:
+            self._streamed[origin] = self._last_put = now
         if not self._store_fresh(origin, seq, payload, now):
             self.counters["in.duplicate"] += 1
             self.counters["in.duplicate_bytes"] += len(payload)
@@ -167,6 +186,7 @@ class GossipCore:
             return
         self.counters["in.digest"] += 1
         self._up.add(peer)
+        self._stretch_digests(now)
         known = self._advertised.setdefault(peer, {})
         for origin, seq in vv.items():
             if known.get(origin, -1) >= seq:
@@ -257,6 +277,7 @@ class GossipCore:
         if not is_valid_id(peer) or peer == self.agent_id:
             return
         self._up.add(peer)
+        self._stretch_digests(now)
         self._trickle.hear_inconsistent(now)
 
     def peer_down(self, peer: str, now: float) -> None:
@@ -270,8 +291,17 @@ class GossipCore:
                 del self._pending[origin]
                 self._plan_fetch(origin, now)
 
+    def _stretch_digests(self, now: float) -> None:
+        """Set Trickle's stretch for the next reset or doubling (see GossipConfig.peers_per_imin)."""
+        stretched = now < self._last_put + self.config.fresh_s and len(self._up) > self.config.peers_per_imin
+        self._trickle.stretch(len(self._up) / self.config.peers_per_imin if stretched else 1.0)
+        if self._stretched and not stretched:
+            self._trickle.hear_inconsistent(now)
+        self._stretched = stretched
+
     def handle_timer(self, now: float) -> None:
         """Run whatever is due: a Trickle digest, fetch timeouts (retried at another peer), hold-offs."""
+        self._stretch_digests(now)
         while self._trickle.get_timer() <= now:
             if self._trickle.handle_timer(now):
                 self._actions.append(SendDigest(self.version_vector()))
@@ -282,15 +312,18 @@ class GossipCore:
                 self.counters["fetch.timeout"] += 1
                 self._avoid[origin] = pending.peer
                 self._plan_fetch(origin, now)
-        for origin, when in sorted(self._holdoff.items()):
-            if when <= now:
-                del self._holdoff[origin]
-                self._plan_fetch(origin, now)
+        for waits in (self._holdoff, self._stream_checks):
+            for origin, when in sorted(waits.items()):
+                if when <= now:
+                    del waits[origin]
+                    self._plan_fetch(origin, now)
 
     def get_timer(self) -> float | None:
         """The earliest instant `handle_timer` has work (Trickle always runs, so never None today)."""
         deadlines = [p.deadline for p in self._pending.values()]
-        return min([self._trickle.get_timer(), *deadlines, *self._holdoff.values()])
+        puts_stop = [self._last_put + self.config.fresh_s] if self._stretched else []
+        return min([self._trickle.get_timer(), *deadlines, *self._holdoff.values(), *self._stream_checks.values(),
+                    *puts_stop])
 
     def next_action(self) -> Action | None:
         """The next event to send, oldest first; None when drained."""
@@ -309,7 +342,7 @@ class GossipCore:
             for peer, vv in self._advertised.items()
             if peer in self._up and origin in vv
         }
-        target = max(offers.values(), default=-1)
+        target = min(max(offers.values(), default=-1), self._fetchable_top(origin, now))
         missing = self._missing(origin, target)
         if not missing:
             return
@@ -328,6 +361,15 @@ class GossipCore:
         self._actions.append(Fetch(peer, origin, ranges))
         self.counters["out.fetch"] += 1
         self.counters["out.fetch_seqs"] += len(wanted)
+
+    def _fetchable_top(self, origin: str, now: float) -> int:
+        """The highest seq of `origin` to fetch now: the last one held while its stream brought a record
+        in the last fresh_s (the rest is on its way; looked at again when that runs out), else any."""
+        silent_from = self._streamed.setdefault(origin, now) + self.config.fresh_s  # first heard of: on its way
+        if now >= silent_from:
+            return MAX_SEQ
+        self._stream_checks[origin] = silent_from
+        return self._highest.get(origin, -1)
 
     def _missing(self, origin: str, target: int) -> list[int]:
         """Up to max_fetch_items seqs in (contiguous, target] not held, in order (bounded work)."""

@@ -290,7 +290,7 @@ class MemoryNetwork:
 
             def receive(core: GossipCore) -> None:
                 for seq, payload in items:
-                    core.receive_landmark(fetch.origin, seq, payload, self.now)
+                    core.receive_landmark(fetch.origin, seq, payload, self.now, fetched=True)
                 finished(core)
 
             self._deliver(fetch.peer, src, self._delay(fetch.peer, src), receive)

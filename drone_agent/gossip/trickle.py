@@ -30,8 +30,16 @@ class TrickleTimer:
     def __init__(self, params: TrickleParams, rng: random.Random, now: float) -> None:
         self._params = params
         self._rng = rng
+        self._imin, self._imax = params.imin, params.imax
         self._interval = params.imin
         self._begin_interval(now)
+
+    def stretch(self, factor: float) -> None:
+        """Imin = the configured Imin x `factor` (>= 1), and Imax at least that, from the next reset or doubling."""
+        if not factor >= 1.0:
+            raise ValueError(f"trickle stretch must be >= 1, got {factor}")
+        self._imin = self._params.imin * factor
+        self._imax = max(self._params.imax, self._imin)
 
     @property
     def interval(self) -> float:
@@ -50,8 +58,8 @@ class TrickleTimer:
 
     def hear_inconsistent(self, now: float) -> None:
         """Rule 6: back to Imin unless already there (then the current interval goes on)."""
-        if self._interval > self._params.imin:
-            self._interval = self._params.imin
+        if self._interval > self._imin:
+            self._interval = self._imin
             self._begin_interval(now)
 
     def get_timer(self) -> float:
@@ -68,6 +76,6 @@ class TrickleTimer:
             transmit = self._counter < self._params.k
         end = self._interval_start + self._interval
         if self._fire_at is None and now >= end:
-            self._interval = min(2.0 * self._interval, self._params.imax)
+            self._interval = min(max(2.0 * self._interval, self._imin), self._imax)
             self._begin_interval(end if now - end < self._interval else now)
         return transmit
