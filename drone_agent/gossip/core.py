@@ -79,7 +79,7 @@ class GossipCore:
         self._highest: dict[str, int] = {}  # per origin, the highest seq held
         self._streamed: dict[str, float] = {}  # per origin, when its stream last brought us a record
         self._last_put = -math.inf  # when any origin's stream last did
-        self._stretched = False
+        self._stretched = False  # whether Trickle's Imin is stretched now (see GossipConfig.peers_per_imin)
         self._stream_checks: dict[str, float] = {}  # per origin, when to look again at a tail left to it
         self._advertised: dict[str, dict[str, int]] = {}
         self._offered: dict[str, int] = {}  # per origin, the highest seq any peer ever advertised
