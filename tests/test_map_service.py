@@ -199,3 +199,39 @@ def test_rows_taken_as_one_batch_are_the_landmarks_taken_one_by_one_and_a_short_
     assert to_map_landmark(rows[0][:4] + ("rgb444", bytes(64))) is None
     with pytest.raises(ValueError, match="d000/9: histogram must be 512 bytes, got 511"):
         to_map_landmarks([rows[0], rows[1][:5] + (bytes(511),)])
+
+
+def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_not_held_back() -> None:
+    async def scenario() -> tuple[int, int, int]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        good = found_by("o0", strip_landmarks(), ("o0", "o1"))
+        results: list[MapResult] = []
+        service = MapService("o2", SWARM, MappingParams(), 0.01, 1.0, results.append,
+                             hint_quiet_s=3.0, hint_wait_s=30.0)
+        for d in landmarks[:-1]:
+            service.add(d)
+        stop = asyncio.Event()
+        run = asyncio.create_task(service.run(stop, KEY))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + BOUND_S
+        while not results and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        for seq in range(10):  # a hint every 0.1 s: never 3 s of quiet until the last
+            service.add_hint(models.PairHint(origin="o0", seq=100 + seq, a="o0", b="o1", matches=good))
+            await asyncio.sleep(0.1)
+        during_burst = len(results)
+        while len(results) < 2 and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        after_burst = len(results)
+        service.add_hint(models.PairHint(origin="o0", seq=200, a="o0", b="o1", matches=good))
+        service.add(landmarks[-1])  # a landmark waits for no quiet: built with the hint at once
+        asked = loop.time()
+        while len(results) < 3 and loop.time() < deadline:
+            await asyncio.sleep(0.01)
+        waited = loop.time() - asked
+        stop.set()
+        await run
+        return during_burst, after_burst, int(waited < 3.0)
+
+    during, after, prompt = asyncio.run(scenario())
+    assert (during, after, prompt) == (1, 2, 1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections.abc import Callable
 
 from drone_agent.mapping import MappingParams, Model
@@ -39,6 +40,12 @@ MAX_FALSE_ALARMS = 0.05
 # worst frame's translation lower in 12 runs and 0.1 m higher in one. Accepting them outright instead
 # put 20 frames wrong in one cut-short run (9 refused, 3 weak); a weak band up to 2 deg, 13.
 WEAK_YAW_SIGMA_DEG = 1.5
+# Once the flights end, the drones' hints come over tens of seconds, in bursts as each one finishes its
+# search, and a rebuild for a few of them costs as much as for all (the frames are placed and the
+# landmarks fused again). A build that only hints wait for starts once none came for HINT_QUIET_S, or
+# HINT_WAIT_S after it could have started.
+HINT_QUIET_S = 1.0
+HINT_WAIT_S = 5.0
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -83,7 +90,8 @@ class MapService:
 
     def __init__(self, agent: str, swarm: str, params: MappingParams, min_interval_s: float, build_share: float,
                  on_result: Callable[[MapResult], None],
-                 on_hint: Callable[[Pair, Matches], None] | None = None) -> None:
+                 on_hint: Callable[[Pair, Matches], None] | None = None,
+                 hint_quiet_s: float = HINT_QUIET_S, hint_wait_s: float = HINT_WAIT_S) -> None:
         """`on_hint(pair, matches)` is asked to publish what this agent's own search found."""
         self.agent = agent
         self.swarm = swarm
@@ -98,6 +106,9 @@ class MapService:
         self._pending_hints: list[PairHint] = []
         self._published: dict[Pair, Matches] = {}
         self._on_hint = on_hint
+        self._hint_quiet_s = hint_quiet_s
+        self._hint_wait_s = hint_wait_s
+        self._last_hint_at = -float("inf")  # time.monotonic() of the latest hint queued
         self._running = False
         self._on_result = on_result
         self._wanted = asyncio.Event()
@@ -117,6 +128,7 @@ class MapService:
         if hint.origin == self.agent:
             self._published[(hint.a, hint.b)] = hint.matches
         self._pending_hints.append(to_map_hint(hint))
+        self._last_hint_at = time.monotonic()
         self._wanted.set()
 
     async def run(self, stop: asyncio.Event, key: bytes) -> None:
@@ -133,6 +145,7 @@ class MapService:
             await self.worker.start()  # before the flight, while the machine has CPU for its imports
             while not stop.is_set():
                 await _wait_either(self._wanted, stop)
+                await self._let_hints_settle(stop)
                 if stop.is_set():
                     return
                 self._wanted.clear()
@@ -153,6 +166,15 @@ class MapService:
         finally:
             await self.worker.close()
             log.info("map: %d builds, %.1f CPU-s in the worker", self.builds, self.build_cpu_s)
+
+    async def _let_hints_settle(self, stop: asyncio.Event) -> None:
+        """While only hints wait, until none came for hint_quiet_s or hint_wait_s is over (see HINT_QUIET_S)."""
+        give_up = time.monotonic() + self._hint_wait_s
+        while not self._pending and not stop.is_set():
+            wake = min(self._last_hint_at + self._hint_quiet_s, give_up)
+            if time.monotonic() >= wake:
+                return
+            await _sleep_unless(stop, wake - time.monotonic())
 
     def _publish_findings(self, findings: dict[Pair, Matches]) -> None:
         for pair, found in findings.items():
