@@ -79,15 +79,17 @@ def test_a_focused_cache_keeps_its_origins_pairs_exact_in_any_order(seed: int) -
         next(cache.pairs_of("o0", ["o1"], 0.0, False))
 
 
-def test_a_focused_cache_correlates_only_its_origins_pairs() -> None:
+def test_a_focused_cache_correlates_and_keeps_only_its_origins_pairs() -> None:
+    """Its tables grow with the landmarks (its rows x origins, every row x 1), not landmarks x origins."""
     landmarks = tied_landmarks(30, origins=6, per_origin=20)
     sets = held_sets(landmarks)
     focused = CandidateCache(focus="o2")
     focused.refresh(sets)
-    scored = np.isfinite(focused._scores)
+    assert focused._bests.scores.shape == (20, 6) and focused._toward.scores.shape == (120, 1)
+    # its rows: a best in every other origin; every other row: a best in o2
+    assert np.isfinite(focused._bests.scores).sum(axis=0).tolist() == [20, 20, 0, 20, 20, 20]
     mine = focused._owner == focused._column["o2"]
-    assert scored[mine].sum(axis=0).tolist() == [20, 20, 0, 20, 20, 20]  # its rows: a best in every other origin
-    assert not scored[~mine][:, np.arange(6) != 2].any()  # the others' rows: a best only in o2
+    assert np.isfinite(focused._toward.scores[~mine]).all() and not np.isfinite(focused._toward.scores[mine]).any()
 
 
 def test_both_sides_of_a_pair_gaining_rows_in_one_refresh_counts_each_entry_right() -> None:

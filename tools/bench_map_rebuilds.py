@@ -5,7 +5,8 @@ Prints, for the agent's landmarks and pair hints (read from a copy of its state,
 - one build of every landmark at once (the baseline: what a worker that sat out the flight does once);
 - the landmarks in windows of --window seconds of capture time, as a worker that keeps up during the
   flight builds them, and the ratio of that total to the one build;
-- then every pair hint in a rebuild of its own, as they trickle in after the flights.
+- then every pair hint in a rebuild of its own, as they trickle in after the flights;
+- the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks.
     .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
 """
 from __future__ import annotations
@@ -19,9 +20,12 @@ import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from drone_agent.mapping.candidate_cache import CandidateCache  # noqa: E402
+from drone_agent.mapping.global_map import OriginSet  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
 from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
-from drone_agent.runtime.map_worker import LandmarkRow, MapBuilding, Setup, landmark_row  # noqa: E402
+from drone_agent.runtime.map_worker import (  # noqa: E402
+    MAP_SCHEME, LandmarkRow, MapBuilding, Setup, landmark_row, to_map_landmarks)
 from protocol import models  # noqa: E402
 from tools.eval_run_merge import held_messages  # noqa: E402
 
@@ -84,6 +88,20 @@ def main(argv: list[str] | None = None) -> None:
             building.build([], [hint])
         spent = time.process_time() - start
         print(f"  then one rebuild per hint: {spent / len(hints) * 1e3:.0f} ms each, {spent:.2f} CPU-s in all")
+    print_candidate_tables(setup.agent, rows)
+
+
+def print_candidate_tables(agent: str, rows: list[LandmarkRow]) -> None:
+    """The focused cache's tables, refreshed with every landmark, against an all-pairs cache's."""
+    landmarks = to_map_landmarks([row for row in rows if row[4] == MAP_SCHEME])
+    origins = sorted({lm.origin for lm in landmarks})
+    sets = {name: OriginSet.of(name, [lm for lm in landmarks if lm.origin == name]) for name in origins}
+    focused, everyone = CandidateCache(focus=agent), CandidateCache()
+    focused.refresh(sets)
+    everyone.refresh(sets)
+    all_pairs = everyone.table_bytes
+    print(f"  candidate tables: {focused.table_bytes / 2**20:.2f} MiB, all pairs {all_pairs / 2**20:.2f} MiB "
+          f"({all_pairs / max(focused.table_bytes, 1):.0f}x)")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ the table is never correlated, so a swarm of N costs each agent 1/N of the all-p
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -41,8 +42,10 @@ class HeldOrigin(Protocol):
 
 class CandidateCache:
     """For every landmark (a row: origins by name, then seqs) and every origin, the best correlation
-    there and the row it sits at. One float64 and one int64 per landmark and origin, never a whole block;
-    an origin's own column is scratch, never read. With `focus`, only the focus's pairs are kept."""
+    there and the row it sits at (a _Bests table: one float64 and one int64 per cell, never a whole
+    block; an origin's own column is scratch, never read). With `focus`, only the focus's pairs are
+    kept: the focus's rows against every origin, and every row against the focus alone, so the tables
+    grow with the landmarks, not with landmarks x origins."""
 
     def __init__(self, block_entries: int = BLOCK_ENTRIES, focus: str | None = None) -> None:
         self.block_entries = block_entries
@@ -50,8 +53,8 @@ class CandidateCache:
         self._held: dict[str, HeldOrigin] = {}
         self._column: dict[str, int] = {}
         self._start: dict[str, int] = {}
-        self._scores = np.zeros((0, 0))
-        self._best = np.zeros((0, 0), dtype=np.int64)
+        self._bests = _Bests.empty(0, 0)  # rows x origins; with a focus, only the focus's rows
+        self._toward = _Bests.empty(0, 1)  # with a focus, every row's best in the focus
         self._sizes = self._owner = self._row_start = self._row_size = self._seqs = np.zeros(0, dtype=np.int64)
         self._generation: dict[str, int] = {}  # bumped when an origin's rows are relearnt from scratch
         self._last: dict[tuple[str, str], tuple[bytes, int, int, np.ndarray, np.ndarray]] = {}
@@ -71,6 +74,11 @@ class CandidateCache:
         self._relay(names, held, fresh, relearnt)
         self._learn(names, np.concatenate([fresh[name] for name in names]))
 
+    @property
+    def table_bytes(self) -> int:
+        """What the best-score tables hold now."""
+        return sum(t.scores.nbytes + t.best.nbytes for t in (self._bests, self._toward))
+
     def pairs_of(self, origin: str, others: list[str], min_correlation: float,
                  mutual: bool) -> Iterator[tuple[str, str, Candidates, bytes]]:
         """(first, second, candidates, version) of `origin` with each of `others`: the candidates as
@@ -84,14 +92,18 @@ class CandidateCache:
         columns = np.array([self._column[other] for other in others])
         rank = np.full(len(self._column), len(others))
         rank[columns] = np.arange(len(others))
-        mine = self._scores[start:start + size][:, columns].T
+        if self.focus is None:
+            own, into = self._bests.rows(slice(start, start + size)), self._bests.column(column)
+        else:
+            own, into = self._bests, self._toward.column(0)
+        mine = own.scores[:, columns].T
         toward, row = np.nonzero(mine >= min_correlation)
-        found_there = self._best[start:start + size][:, columns].T[toward, row]
-        theirs = np.flatnonzero((rank[self._owner] < len(others)) & (self._scores[:, column] >= min_correlation))
+        found_there = own.best[:, columns].T[toward, row]
+        theirs = np.flatnonzero((rank[self._owner] < len(others)) & (into.scores >= min_correlation))
         ranks = np.concatenate([toward, rank[self._owner[theirs]]])
-        here = np.concatenate([start + row, self._best[theirs, column]])
+        here = np.concatenate([start + row, into.best[theirs]])
         there = np.concatenate([found_there, theirs])
-        scores = np.concatenate([mine[toward, row], self._scores[theirs, column]])
+        scores = np.concatenate([mine[toward, row], into.scores[theirs]])
         leads = np.array([origin < other for other in others])[ranks]
         first, second = np.where(leads, here, there), np.where(leads, there, here)
         first_local, second_local = first - self._row_start[first], second - self._row_start[second]
@@ -131,23 +143,30 @@ class CandidateCache:
 
     def _relay(self, names: list[str], held: Mapping[str, HeldOrigin], fresh: dict[str, np.ndarray],
                relearnt: set[str]) -> None:
-        """Lay the table out for the new rows and origins, keeping every old row's bests (rows renumbered)."""
+        """Lay the tables out for the new rows and origins, keeping every old row's bests (rows renumbered)."""
         sizes = [len(held[name].seqs) for name in names]
         start = dict(zip(names, np.cumsum([0, *sizes[:-1]]).tolist()))
         column = {name: k for k, name in enumerate(names)}
-        scores = np.full((sum(sizes), len(names)), -np.inf)
-        best = np.full(scores.shape, NOWHERE, dtype=np.int64)
         kept = [name for name in names if name in self._held and name not in relearnt]
-        if kept:
-            old_rows = np.concatenate([self._start[n] + np.arange(len(self._held[n].seqs)) for n in kept])
-            new_rows = np.concatenate([start[n] + np.flatnonzero(~fresh[n]) for n in kept])
-            renumbered = np.full(self._best.shape[0] + 1, NOWHERE, dtype=np.int64)  # the last is NOWHERE's
-            renumbered[old_rows] = new_rows
-            new_columns, old_columns = [column[n] for n in kept], [self._column[n] for n in kept]
-            scores[np.ix_(new_rows, new_columns)] = self._scores[np.ix_(old_rows, old_columns)]
-            best[np.ix_(new_rows, new_columns)] = renumbered[self._best[np.ix_(old_rows, old_columns)]]
+        old_rows = {n: self._start[n] + np.arange(len(self._held[n].seqs)) for n in kept}
+        new_rows = {n: start[n] + np.flatnonzero(~fresh[n]) for n in kept}
+        renumbered = np.full(len(self._owner) + 1, NOWHERE, dtype=np.int64)  # the last is NOWHERE's
+        for name in kept:
+            renumbered[old_rows[name]] = new_rows[name]
+        old_columns, new_columns = [self._column[n] for n in kept], [column[n] for n in kept]
+        if self.focus is None:
+            every_old, every_new = _joined(old_rows, kept), _joined(new_rows, kept)
+            self._bests = self._bests.relaid((sum(sizes), len(names)), (every_old, old_columns),
+                                             (every_new, new_columns), renumbered)
+        else:
+            focus = [self.focus] if self.focus in kept else []
+            mine_old = _joined(old_rows, focus) - self._start.get(self.focus, 0)
+            mine_new = _joined(new_rows, focus) - start.get(self.focus, 0)
+            self._bests = self._bests.relaid((held[self.focus].seqs.size if self.focus in held else 0, len(names)),
+                                             (mine_old, old_columns), (mine_new, new_columns), renumbered)
+            self._toward = self._toward.relaid((sum(sizes), 1), (_joined(old_rows, kept), [0] if focus else []),
+                                               (_joined(new_rows, kept), [0] if focus else []), renumbered)
         self._held, self._column, self._start = dict(held), column, start
-        self._scores, self._best = scores, best
         self._sizes = np.array(sizes)
         self._owner = np.repeat(np.arange(len(names)), sizes)
         self._row_start = np.repeat(np.array([start[n] for n in names]), sizes)
@@ -167,37 +186,43 @@ class CandidateCache:
             lead = int(chunk[0])
             others = np.concatenate([old_rows[: np.searchsorted(old_rows, lead)], np.arange(lead, len(owner))])
             block = correlations(every.take(chunk), every.take(others))
-            self._fold(chunk, owner[others], block, others)
-            self._fold(others, owner[chunk], block.T, chunk)
+            self._fold(self._bests, chunk, owner[others], block, others)
+            self._fold(self._bests, others, owner[chunk], block.T, chunk)
 
     def _learn_focus(self, every: HistogramRows, is_new: np.ndarray) -> None:
         """Correlate only the focus's new entries: its new rows against every other row, and the others'
-        new rows against its old ones. Each entry of each focus pair is seen exactly once."""
+        new rows against its old ones. Each entry of each focus pair is seen exactly once: the focus's
+        side of a block goes into its rows' bests, the other side into the bests toward the focus."""
         if self.focus not in self._column:
             return
         mine = self._owner == self._column[self.focus]
+        first = self._start[self.focus]
         for rows, columns in ((np.flatnonzero(mine & is_new), np.flatnonzero(~mine)),
                               (np.flatnonzero(~mine & is_new), np.flatnonzero(mine & ~is_new))):
             if columns.size == 0:
                 continue
             for chunk in _chunks(rows, max(1, self.block_entries // columns.size)):
                 block = correlations(every.take(chunk), every.take(columns))
-                self._fold(chunk, self._owner[columns], block, columns)
-                self._fold(columns, self._owner[chunk], block.T, chunk)
+                ours, theirs = (chunk, columns) if mine[chunk[0]] else (columns, chunk)
+                ours_block = block if ours is chunk else block.T
+                self._fold(self._bests, ours - first, self._owner[theirs], ours_block, theirs)
+                self._fold(self._toward, theirs, np.zeros(ours.size, dtype=np.int64), ours_block.T, ours)
 
-    def _fold(self, rows: np.ndarray, owners: np.ndarray, block: np.ndarray, columns: np.ndarray) -> None:
-        """Fold a block (global `rows` x `columns`, the columns' origins `owners`, contiguous per origin) into
-        the rows' bests: per origin the highest score, and on a tie the lower row (np.argmax's first)."""
+    @staticmethod
+    def _fold(table: _Bests, rows: np.ndarray, owners: np.ndarray, block: np.ndarray, columns: np.ndarray) -> None:
+        """Fold a block (`rows` of `table` x global rows `columns`, whose origins are the table's columns
+        `owners`, contiguous per origin) into the rows' bests: per origin the highest score, and on a tie
+        the lower row (np.argmax's first)."""
         starts = np.flatnonzero(np.r_[True, owners[1:] != owners[:-1]])
         peaks = np.maximum.reduceat(block, starts, axis=1)
         at_peak = np.where(block == np.repeat(peaks, np.diff(np.r_[starts, owners.size]), axis=1),
                            np.arange(owners.size), owners.size)
         found = columns[np.minimum.reduceat(at_peak, starts, axis=1)]
         cells = np.ix_(rows, owners[starts])
-        held_scores, held_best = self._scores[cells], self._best[cells]
+        held_scores, held_best = table.scores[cells], table.best[cells]
         better = (peaks > held_scores) | ((peaks == held_scores) & (found < held_best))
-        self._scores[cells] = np.where(better, peaks, held_scores)
-        self._best[cells] = np.where(better, found, held_best)
+        table.scores[cells] = np.where(better, peaks, held_scores)
+        table.best[cells] = np.where(better, found, held_best)
 
     def _version(self, pair: tuple[str, str], seqs_a: np.ndarray, seqs_b: np.ndarray) -> bytes:
         """The pair's last version if these candidate seqs are its last ones, with neither origin relearnt
@@ -211,6 +236,39 @@ class CandidateCache:
         version = self._versions.to_bytes(16, "big")
         self._last[pair] = (version, *generations, seqs_a, seqs_b)
         return version
+
+
+@dataclass(frozen=True)
+class _Bests:
+    """For some rows and origins: the best score in the origin (-inf: none yet) and the row it sits at."""
+
+    scores: np.ndarray
+    best: np.ndarray
+
+    @classmethod
+    def empty(cls, rows: int, columns: int) -> _Bests:
+        return cls(np.full((rows, columns), -np.inf), np.full((rows, columns), NOWHERE, dtype=np.int64))
+
+    def rows(self, which: slice) -> _Bests:
+        return _Bests(self.scores[which], self.best[which])
+
+    def column(self, which: int) -> _Bests:
+        return _Bests(self.scores[:, which], self.best[:, which])
+
+    def relaid(self, shape: tuple[int, int], old: tuple[np.ndarray, list[int]], new: tuple[np.ndarray, list[int]],
+               renumbered: np.ndarray) -> _Bests:
+        """A table of `shape` with the cells `old` (rows, columns) moved to `new`, their best rows renumbered."""
+        table = _Bests.empty(*shape)
+        if len(old[0]) and len(old[1]):
+            moved = np.ix_(*old)
+            table.scores[np.ix_(*new)] = self.scores[moved]
+            table.best[np.ix_(*new)] = renumbered[self.best[moved]]
+        return table
+
+
+def _joined(rows: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
+    """The rows of `names`, one after the other."""
+    return np.concatenate([rows[name] for name in names]) if names else np.zeros(0, dtype=np.int64)
 
 
 def _chunks(rows: np.ndarray, step: int) -> Iterator[np.ndarray]:
