@@ -176,10 +176,10 @@ class CandidateCache:
     def _learn(self, names: list[str], is_new: np.ndarray) -> None:
         """Correlate the new rows, a chunk at a time, with every row from the chunk's first on and every old
         row before it: each new entry of every pair's block is then seen (new against new at most twice)."""
-        every = self._held[names[0]].rows.stacked_after([self._held[n].rows for n in names[1:]])
         if self.focus is not None:
-            self._learn_focus(every, is_new)
+            self._learn_focus(is_new)
             return
+        every = self._held[names[0]].rows.stacked_after([self._held[n].rows for n in names[1:]])
         owner = self._owner
         old_rows = np.flatnonzero(~is_new)
         for chunk in _chunks(np.flatnonzero(is_new), max(1, self.block_entries // len(owner))):
@@ -189,24 +189,30 @@ class CandidateCache:
             self._fold(self._bests, chunk, owner[others], block, others)
             self._fold(self._bests, others, owner[chunk], block.T, chunk)
 
-    def _learn_focus(self, every: HistogramRows, is_new: np.ndarray) -> None:
-        """Correlate only the focus's new entries: its new rows against every other row, and the others'
-        new rows against its old ones. Each entry of each focus pair is seen exactly once: the focus's
-        side of a block goes into its rows' bests, the other side into the bests toward the focus."""
+    def _learn_focus(self, is_new: np.ndarray) -> None:
+        """Correlate only the focus's new entries, one pair at a time from the held rows (never a copy of
+        them all): its new rows against all of the other's, the other's new rows against its old ones.
+        Each entry is seen exactly once; the focus's side of a block goes into its rows' bests, the other
+        side into the bests toward the focus."""
         if self.focus not in self._column:
             return
-        mine = self._owner == self._column[self.focus]
-        first = self._start[self.focus]
-        for rows, columns in ((np.flatnonzero(mine & is_new), np.flatnonzero(~mine)),
-                              (np.flatnonzero(~mine & is_new), np.flatnonzero(mine & ~is_new))):
-            if columns.size == 0:
+        focus, first = self._held[self.focus], self._start[self.focus]
+        fresh = is_new[first:first + len(focus.seqs)]
+        ours_new, ours_old = np.flatnonzero(fresh), np.flatnonzero(~fresh)
+        for name, other in self._held.items():
+            if name == self.focus:
                 continue
-            for chunk in _chunks(rows, max(1, self.block_entries // columns.size)):
-                block = correlations(every.take(chunk), every.take(columns))
-                ours, theirs = (chunk, columns) if mine[chunk[0]] else (columns, chunk)
-                ours_block = block if ours is chunk else block.T
-                self._fold(self._bests, ours - first, self._owner[theirs], ours_block, theirs)
-                self._fold(self._toward, theirs, np.zeros(ours.size, dtype=np.int64), ours_block.T, ours)
+            start, size = self._start[name], len(other.seqs)
+            theirs_new = np.flatnonzero(is_new[start:start + size])
+            for ours, theirs in ((ours_new, np.arange(size)), (ours_old, theirs_new)):
+                if theirs.size == 0:
+                    continue
+                their_rows = other.rows.take(theirs)
+                for chunk in _chunks(ours, max(1, self.block_entries // theirs.size)):
+                    block = correlations(focus.rows.take(chunk), their_rows)
+                    self._fold(self._bests, chunk, np.full(theirs.size, self._column[name]), block, start + theirs)
+                    self._fold(self._toward, start + theirs, np.zeros(chunk.size, dtype=np.int64), block.T,
+                               first + chunk)
 
     @staticmethod
     def _fold(table: _Bests, rows: np.ndarray, owners: np.ndarray, block: np.ndarray, columns: np.ndarray) -> None:
