@@ -9,8 +9,9 @@ does not care how often an entry is seen. Candidates come out as `candidates_fro
 on the whole block, for the cost of what is new.
 
 A cache with a `focus` origin (an agent's own, which searches only its own pairs) keeps just the focus's
-pairs: the focus's rows against every other origin and every other row against the focus. The rest of
-the table is never correlated, so a swarm of N costs each agent 1/N of the all-pairs products.
+pairs: the focus's rows against every other origin and every other row against the focus. The rest is
+neither correlated nor kept, so a swarm of N costs each agent 1/N of the all-pairs products, and its
+tables grow with the landmarks, not with landmarks x origins.
 """
 from __future__ import annotations
 
@@ -44,8 +45,7 @@ class CandidateCache:
     """For every landmark (a row: origins by name, then seqs) and every origin, the best correlation
     there and the row it sits at (a _Bests table: one float64 and one int64 per cell, never a whole
     block; an origin's own column is scratch, never read). With `focus`, only the focus's pairs are
-    kept: the focus's rows against every origin, and every row against the focus alone, so the tables
-    grow with the landmarks, not with landmarks x origins."""
+    kept: its rows' bests in every origin, and every row's best in the focus."""
 
     def __init__(self, block_entries: int = BLOCK_ENTRIES, focus: str | None = None) -> None:
         self.block_entries = block_entries
