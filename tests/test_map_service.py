@@ -42,6 +42,21 @@ def descriptor(landmark: MapLandmark) -> models.LandmarkDescriptor:
                                      density=0.5, has_image=False)
 
 
+async def built_once(service: MapService, landmarks: list[models.LandmarkDescriptor],
+                     results: list[MapResult]) -> tuple[asyncio.Event, asyncio.Task[None], float]:
+    """Queue `landmarks`, run `service` and wait (up to BOUND_S) for its first result in `results`:
+    the event that stops it, its task, and the test's deadline on the loop's clock."""
+    for landmark in landmarks:
+        service.add(landmark)
+    stop = asyncio.Event()
+    run = asyncio.create_task(service.run(stop, KEY))
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + BOUND_S
+    while not results and loop.time() < deadline:
+        await asyncio.sleep(0.05)
+    return stop, run, deadline
+
+
 def test_a_build_that_changes_nothing_serves_the_snapshot_already_sealed_but_a_new_sigma_reseals() -> None:
     """A republished hint leaves the map as it was: the same sealed bytes, as a fresh worker would seal
     them. A record again with another sigma is the same map (sigma is not in it) but another snapshot."""
@@ -106,14 +121,8 @@ def test_a_killed_map_worker_is_replaced_and_refilled_with_everything_sent() -> 
         landmarks = [descriptor(lm) for lm in strip_landmarks()]
         results: list[MapResult] = []
         service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append)
-        for d in landmarks[:-1]:
-            service.add(d)
-        stop = asyncio.Event()
-        run = asyncio.create_task(service.run(stop, KEY))
+        stop, run, deadline = await built_once(service, landmarks[:-1], results)
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + BOUND_S
-        while not results and loop.time() < deadline:
-            await asyncio.sleep(0.05)
         assert service.worker is not None and service.worker.pid is not None
         os.kill(service.worker.pid, signal.SIGKILL)  # the worker this test's service started
         await asyncio.sleep(0.2)
@@ -208,14 +217,8 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
         results: list[MapResult] = []
         service = MapService("o2", SWARM, MappingParams(), 0.01, 1.0, results.append,
                              hint_quiet_s=3.0, hint_wait_s=30.0)
-        for d in landmarks[:-1]:
-            service.add(d)
-        stop = asyncio.Event()
-        run = asyncio.create_task(service.run(stop, KEY))
+        stop, run, deadline = await built_once(service, landmarks[:-1], results)
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + BOUND_S
-        while not results and loop.time() < deadline:
-            await asyncio.sleep(0.05)
         for seq in range(10):  # a hint every 0.1 s: never 3 s of quiet until the last
             service.add_hint(models.PairHint(origin="o0", seq=100 + seq, a="o0", b="o1", matches=good))
             await asyncio.sleep(0.1)
