@@ -205,7 +205,7 @@ class CandidateCache:
             start, size = self._start[name], len(other.seqs)
             theirs_new = np.flatnonzero(is_new[start:start + size])
             for ours, theirs in ((ours_new, np.arange(size)), (ours_old, theirs_new)):
-                if theirs.size == 0:
+                if ours.size == 0 or theirs.size == 0:  # nothing new between them: copy none of their rows
                     continue
                 their_rows = other.rows.take(theirs)
                 for chunk in _chunks(ours, max(1, self.block_entries // theirs.size)):
