@@ -205,3 +205,24 @@ def test_a_republished_hint_that_changes_no_pair_gives_the_same_map_and_a_new_pa
     fresh.add(landmarks)
     fresh.add_hints([PairHint("o0", 4, "o0", "o1", good), other])
     assert second is not first and second.digest != first.digest and second.digest == fresh.build().digest
+
+
+def test_the_same_claim_from_both_drones_of_a_pair_is_verified_once_and_a_different_one_too() -> None:
+    """Two publishers of one claim cost one verification and give the map of either alone; once one of
+    them claims other matches, both claims are verified (the wrong one changes nothing)."""
+    landmarks = strip_landmarks()
+    good = found_by("o0", landmarks, ("o0", "o1"))
+    assert good == found_by("o1", landmarks, ("o0", "o1"))  # both drones hold the same landmarks: one claim
+    alone = GlobalMapBuilder(searcher="operator")
+    alone.add(landmarks)
+    alone.add_hints([PairHint("o1", 3, "o0", "o1", good)])
+    both = GlobalMapBuilder(searcher="operator")
+    both.add(landmarks)
+    both.add_hints([PairHint("o0", 3, "o0", "o1", good), PairHint("o1", 4, "o0", "o1", good)])
+    assert both.build().digest == alone.build().digest
+    assert both.hints_verified == 1
+    seqs_1 = sorted(lm.seq for lm in landmarks if lm.origin == "o1")
+    wrong = tuple(zip([s for s, _ in good], reversed(seqs_1[: len(good)])))
+    assert both.add_hints([PairHint("o0", 5, "o0", "o1", wrong)]) == 1
+    assert both.build().digest == alone.build().digest
+    assert both.hints_verified == 2
