@@ -219,6 +219,9 @@ class Status(Frozen):
     sources: Annotated[dict[Id, SourceHealth], Field(max_length=16)]
     map_hash: MapHash
     position: Vec3 | None
+    # The map is not done with what it holds: a rebuild runs or waits, or a hint it found is still being
+    # published. One map hash over agents none of which is busy is one finished map.
+    map_busy: bool = False
 
 
 class FramePose(Frozen):

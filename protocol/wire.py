@@ -43,6 +43,7 @@ FusedRow = tuple[float, float, float, float, tuple[tuple[str, int], ...]]
 _POSE = struct.Struct("<4d")  # x, y, z, yaw
 _ROTATION = struct.Struct("<9d")
 _SEQ_PAIR = struct.Struct("<2I")  # a pair hint's match: (seq in a, seq in b)
+STATUS_FIELDS_BEFORE_BUSY = 14  # a status body ended at position until map_busy was added after it
 
 
 class _Mismatch(Exception):
@@ -129,7 +130,7 @@ def _status_body(m: Status) -> tuple[Any, ...]:
     return (
         float(m.uptime_s), m.own_landmarks, m.peer_landmarks, m.fused_landmarks, m.mapped_landmarks, m.peers_seen,
         m.alignment.value, m.consensus_origin, m.aligned_origins, traffic,
-        tuple(sorted(m.rejected.items())), sources, m.map_hash, position,
+        tuple(sorted(m.rejected.items())), sources, m.map_hash, position, m.map_busy,
     )
 
 
@@ -226,8 +227,11 @@ def _traffic_row(row: object) -> tuple[KeyKind, Traffic]:
 
 
 def _status(author: str, body: tuple[Any, ...]) -> Status:
+    fields = _tuple(body)
+    if len(fields) == STATUS_FIELDS_BEFORE_BUSY:  # an agent from before map_busy: not known to be busy
+        fields = (*fields, False)
     (uptime, own, peer, fused, mapped, peers, alignment, consensus, aligned, traffic, rejected, sources,
-     map_hash, position) = _tuple(body, 14)
+     map_hash, position, busy) = _tuple(fields, STATUS_FIELDS_BEFORE_BUSY + 1)
     try:
         alignment_state = Alignment(_str(alignment))
     except ValueError:
@@ -243,7 +247,7 @@ def _status(author: str, body: tuple[Any, ...]) -> Status:
         sources=_unique_dict(
             [(_str(name), SourceHealth(ok=_bool(ok), detail=_str(detail))) for name, ok, detail in source_rows]
         ),
-        map_hash=_str(map_hash), position=None if position is None else _vec3(position),
+        map_hash=_str(map_hash), position=None if position is None else _vec3(position), map_busy=_bool(busy),
     )
 
 

@@ -75,7 +75,7 @@ statuses = st.builds(
     traffic=st.dictionaries(st.sampled_from(list(KeyKind)), traffics, max_size=len(KeyKind)),
     rejected=st.dictionaries(ids, counts, max_size=5),
     sources=st.dictionaries(ids, st.builds(SourceHealth, ok=st.booleans(), detail=st.text(max_size=120)), max_size=3),
-    map_hash=hexes, position=st.none() | vec3,
+    map_hash=hexes, position=st.none() | vec3, map_busy=st.booleans(),
 )
 rotations = st.tuples(*[st.floats(min_value=-1.0, max_value=1.0)] * 9)
 frame_poses = st.builds(
@@ -125,7 +125,7 @@ def example_messages() -> list[Message]:
             peers_seen=("d02", "d03"), alignment=Alignment.PARTIAL, consensus_origin="d01",
             aligned_origins=("d01", "d02"), traffic={KeyKind.LANDMARK: Traffic(msgs_in=20, bytes_in=11920)},
             rejected={"bad_mac": 3}, sources={"camera": SourceHealth(ok=True), "mavlink": SourceHealth(ok=False, detail="no heartbeat")},
-            map_hash="9f" * 32, position=(10.0, -3.5, -40.0),
+            map_hash="9f" * 32, position=(10.0, -3.5, -40.0), map_busy=True,
         ),
         GlobalMap(
             agent="d01", consensus_origin="d01", map_hash="9f" * 32,

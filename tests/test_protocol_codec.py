@@ -22,6 +22,7 @@ from protocol.models import (
     Message,
     MessageKind,
     SeqRange,
+    Status,
     SyncRequest,
 )
 from protocol_strategies import example_descriptor, example_messages, global_maps, messages
@@ -208,3 +209,14 @@ def test_to_jsonable_handles_every_kind() -> None:
     for message in example_messages():
         jsonable = json.loads(json.dumps(to_jsonable(message)))
         assert jsonable["kind"] == KIND_OF[type(message)].name.lower()
+
+
+def test_a_status_from_before_map_busy_reads_as_not_busy_and_one_field_more_is_refused() -> None:
+    status = next(m for m in example_messages() if isinstance(m, Status))
+    assert status.map_busy
+    version, kind, swarm, author, body = msgpack.unpackb(encode(status, KEY, swarm=SWARM)[:-MAC_BYTES], use_list=False)
+    older = decode(_signed((version, kind, swarm, author, body[:-1])), KEY, swarm=SWARM)
+    assert isinstance(older, Status) and not older.map_busy
+    assert older == status.model_copy(update={"map_busy": False})
+    assert _reason(_signed((version, kind, swarm, author, (*body, True)))) is Reason.SCHEMA
+    assert _reason(_signed((version, kind, swarm, author, (*body[:-1], 1)))) is Reason.SCHEMA
