@@ -123,12 +123,14 @@ def test_geojson_and_json_hold_every_landmark_and_track() -> None:
 
 
 def test_the_status_table_lists_agents_that_did_not_answer() -> None:
-    text = status_table(["d01", "d03"], {"d01": status("d01")})
-    header, first, second = text.splitlines()
+    busy = status("d02").model_copy(update={"map_busy": True})
+    text = status_table(["d01", "d02", "d03"], {"d01": status("d01"), "d02": busy})
+    header, first, second, third = text.splitlines()
     assert header.split()[:5] == ["agent", "own", "peer", "fused", "mapped"]
-    assert first.split() == ["d01", "3", "2", "3", "5", "1", "d02", "d01", "ab" * 8, "1.5k", "2.5M",
+    assert first.split() == ["d01", "3", "2", "3", "5", "1", "d02", "d01", "ab" * 8, "done", "1.5k", "2.5M",
                              "camera:ok", "mavlink:silent", "61s"]
-    assert second.split()[0] == "d03" and NO_REPLY in second
+    assert second.split()[9] == "busy"
+    assert third.split()[0] == "d03" and NO_REPLY in third
     assert [human_bytes(n) for n in (0, 999, 1000, 10**12)] == ["0", "999", "1.0k", "1000.0G"]
 
 

@@ -96,11 +96,12 @@ def assert_nothing_lost(report: dict[str, Any], run_dir: Path) -> None:
         assert len(set(logged)) == len(logged) and set(logged) <= set(seqs), f"{name} reused a seq: {logged}"
 
 
-def status(agent: str, own: int, peers: int, map_hash: str = "ab", mapped: int | None = None) -> Status:
+def status(agent: str, own: int, peers: int, map_hash: str = "ab", mapped: int | None = None,
+           busy: bool = False) -> Status:
     return Status(agent=agent, uptime_s=1.0, own_landmarks=own, peer_landmarks=peers, fused_landmarks=0,
                   mapped_landmarks=own + peers if mapped is None else mapped,
                   peers_seen=(), alignment=Alignment.ALONE, consensus_origin=None, aligned_origins=(), traffic={},
-                  rejected={}, sources={}, map_hash=map_hash, position=None)
+                  rejected={}, sources={}, map_hash=map_hash, position=None, map_busy=busy)
 
 
 def test_a_poll_that_misses_an_agent_keeps_its_landmarks_and_judges_no_convergence() -> None:
@@ -119,6 +120,14 @@ def test_one_hash_of_maps_not_yet_built_from_every_landmark_is_no_convergence() 
     progress, honest = Progress(), {"d000", "d001"}
     behind = {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5, mapped=3)}  # d001 still rebuilding
     assert not progress.update(10.0, behind, honest) and progress.converged_at is None
+    assert progress.update(12.0, {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5)}, honest)
+
+
+def test_one_hash_while_a_map_is_still_busy_is_no_convergence_and_the_line_counts_the_busy() -> None:
+    progress, honest = Progress(), {"d000", "d001"}
+    searching = {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5, busy=True)}  # its hints not out yet
+    assert not progress.update(10.0, searching, honest) and progress.converged_at is None
+    assert progress_line(10.0, searching, honest, 8).endswith("map hashes 1  maps busy 1")
     assert progress.update(12.0, {"d000": status("d000", 5, 3), "d001": status("d001", 3, 5)}, honest)
 
 

@@ -445,6 +445,7 @@ class Agent:
             sources=self._source_health(),
             map_hash=latest.digest if latest is not None else "",
             position=position,
+            map_busy=self.map.busy,
         )
 
     def _source_health(self) -> dict[str, models.SourceHealth]:

@@ -5,8 +5,8 @@ from collections.abc import Mapping, Sequence
 
 from protocol.models import Status
 
-HEADERS = ("agent", "own", "peer", "fused", "mapped", "peers", "aligned", "consensus", "map hash", "in", "out",
-           "sources", "up")
+HEADERS = ("agent", "own", "peer", "fused", "mapped", "peers", "aligned", "consensus", "map hash", "map", "in",
+           "out", "sources", "up")
 NO_REPLY = "no status reply"
 
 
@@ -42,6 +42,7 @@ def status_row(status: Status) -> tuple[str, ...]:
         ",".join(status.aligned_origins) or "-",
         status.consensus_origin or "-",
         status.map_hash or "-",
+        "busy" if status.map_busy else "done",  # done: a map of everything the agent holds, its hints out
         human_bytes(sum(t.bytes_in for t in traffic)),
         human_bytes(sum(t.bytes_out for t in traffic)),
         sources_cell(status),

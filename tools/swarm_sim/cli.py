@@ -131,8 +131,9 @@ class Progress:
     the landmark total never dips and comes back as "new" landmarks (that moved the last landmark
     of a 50-drone run 45 s late), and it counts as up while heard within UP_WINDOW_S. Convergence is
     judged on one poll that heard every agent, each holding every landmark and serving a map built
-    from all of them: one hash of maps still to be rebuilt is not one map (50 agents whose map
-    workers had built nothing yet once "converged" on the empty map's hash).
+    from all of them, none of them busy: one hash of maps still to be rebuilt is not one map (50 agents
+    whose map workers had built nothing yet once "converged" on the empty map's hash, and one run agreed
+    on a hash while 14 origins' searches had yet to publish their hints).
     """
 
     def __init__(self) -> None:
@@ -150,7 +151,8 @@ class Progress:
         if total != self.total:
             self.total, self.last_landmark_at, self.converged_at = total, now, None
         hashes = {s.map_hash for s in mine.values()}
-        complete = all(s.own_landmarks + s.peer_landmarks == s.mapped_landmarks == total for s in mine.values())
+        complete = all(s.own_landmarks + s.peer_landmarks == s.mapped_landmarks == total and not s.map_busy
+                       for s in mine.values())
         converged = len(mine) == len(honest) and len(hashes) == 1 and "" not in hashes and complete and total > 0
         if converged and self.converged_at is None:
             self.converged_at = now
@@ -175,7 +177,7 @@ def progress_line(elapsed: float, statuses: dict[str, models.Status], honest: se
     in_flight = sum(max(0, total - s.own_landmarks - s.peer_landmarks) for s in mine)
     return (f"t={elapsed:5.0f}s  agents up {len(mine)}/{len(honest)}  landmarks {total}  in flight {in_flight}  "
             f"aligned {min(aligned, default=0)}..{max(aligned, default=0)}  "
-            f"map hashes {len({s.map_hash for s in mine})}")
+            f"map hashes {len({s.map_hash for s in mine})}  maps busy {sum(s.map_busy for s in mine)}")
 
 
 def run_sim(scenario: Scenario, out: Path) -> int:
