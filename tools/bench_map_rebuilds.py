@@ -5,7 +5,8 @@ Prints, for the agent's landmarks and pair hints (read from a copy of its state,
 - one build of every landmark at once (the baseline: what a worker that sat out the flight does once);
 - the landmarks in windows of --window seconds of capture time, as a worker that keeps up during the
   flight builds them, and the ratio of that total to the one build;
-- then every pair hint in a rebuild of its own, as they trickle in after the flights;
+- then every pair hint in one build, as they come in a burst once the flights end (and the distinct claims
+  verified: the two drones of a pair often publish the same matches), and in a rebuild of its own each;
 - the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks.
     .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
 """
@@ -81,13 +82,24 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  one build of everything: {once:.2f} CPU-s (the baseline)")
     print(f"  {builds} builds of {args.window:g} s windows: {windows:.2f} CPU-s, {windows / once:.1f}x the one build")
     if hints:
-        building, map_hints = MapBuilding(setup), [to_map_hint(hint) for hint in hints]
+        map_hints = [to_map_hint(hint) for hint in hints]
+        spent, verified = [], 0
+        for _ in range(args.repeats):
+            building = MapBuilding(setup)
+            building.build(rows, [])
+            start = time.process_time()
+            building.build([], map_hints)
+            spent.append(time.process_time() - start)
+            verified = building.builder.hints_verified
+        print(f"  then every hint in one build, as once the flights end: {min(spent):.2f} CPU-s, "
+              f"{verified} distinct claims verified for {len(hints)} hints")
+        building = MapBuilding(setup)
         building.build(rows, [])
         start = time.process_time()
         for hint in map_hints:
             building.build([], [hint])
-        spent = time.process_time() - start
-        print(f"  then one rebuild per hint: {spent / len(hints) * 1e3:.0f} ms each, {spent:.2f} CPU-s in all")
+        one_by_one = time.process_time() - start
+        print(f"  or one rebuild per hint: {one_by_one / len(hints) * 1e3:.0f} ms each, {one_by_one:.2f} CPU-s in all")
     print_candidate_tables(setup.agent, rows)
 
 

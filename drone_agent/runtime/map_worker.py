@@ -163,6 +163,11 @@ class MapBuilding:
         # The map last served and its snapshot: (map, consensus origin, aligned origins, fused count, sealed).
         self._served: tuple[GlobalMap, str, tuple[str, ...], int, bytes | None] | None = None
 
+    @property
+    def builder(self) -> GlobalMapBuilder:
+        """The global map builder this worker feeds (benchmarks read its counters)."""
+        return self._builder
+
     def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
         """Take a batch in and rebuild."""
         started, started_cpu = time.perf_counter(), time.process_time()
