@@ -1,4 +1,5 @@
-"""An agent restarted on a state that holds pair hints (its own and a peer's) takes them all back."""
+"""An agent in process, no sources: restarted on a state that holds pair hints (its own and a peer's) it
+takes them all back; its status says its map is busy while an own record is still being committed."""
 from __future__ import annotations
 
 import asyncio
@@ -14,11 +15,16 @@ from protocol import codec, models
 from protocol_strategies import example_descriptor
 
 
-def test_a_restart_restores_landmarks_and_hints_without_publishing_or_miscounting(tmp_path: Path) -> None:
+def agent_config(tmp_path: Path) -> tuple[AgentConfig, bytes]:
+    """Agent d001's configuration in `tmp_path`, and its swarm key."""
     key_file = tmp_path / "swarm.key"
     key = write_key(key_file)
-    config = AgentConfig.model_validate({"agent": {"id": "d001", "swarm": "itest", "key_file": str(key_file),
-                                                   "state_dir": str(tmp_path / "state")}})
+    return AgentConfig.model_validate({"agent": {"id": "d001", "swarm": "itest", "key_file": str(key_file),
+                                                 "state_dir": str(tmp_path / "state")}}), key
+
+
+def test_a_restart_restores_landmarks_and_hints_without_publishing_or_miscounting(tmp_path: Path) -> None:
+    config, key = agent_config(tmp_path)
     own = [codec.encode(example_descriptor("d001", 0), key, swarm="itest"),
            codec.encode(models.PairHint(origin="d001", seq=1, a="d001", b="d002", matches=((0, 0), (0, 1))),
                         key, swarm="itest")]
@@ -43,3 +49,20 @@ def test_a_restart_restores_landmarks_and_hints_without_publishing_or_miscountin
     assert core.held_keys() == {("d001", 0), ("d001", 1), ("d002", 0), ("d002", 1)}
     assert core.next_action() is None  # nothing re-published
     assert agent.map.busy  # the landmarks and both hints wait for the first build
+
+
+def test_the_map_is_busy_while_an_own_record_is_committed_a_hint_found_among_them(tmp_path: Path) -> None:
+    """The map service hands a hint it found to the agent, whose commit brings it back to the map: until
+    then the map it will make is built nowhere, and the status says the map is busy."""
+    async def statuses() -> tuple[bool, bool, bool]:
+        agent = Agent(agent_config(tmp_path)[0])
+        idle = agent.status().map_busy
+        committed = asyncio.Event()
+        agent._beside(committed.wait())  # a commit in flight, as _hint_found starts one
+        await asyncio.sleep(0)
+        while_committing = agent.status().map_busy
+        committed.set()
+        await asyncio.sleep(0.05)
+        return idle, while_committing, agent.status().map_busy
+
+    assert asyncio.run(statuses()) == (False, True, False)

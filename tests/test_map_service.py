@@ -239,28 +239,3 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
     during, after, prompt = asyncio.run(scenario())
     assert (during, after, prompt) == (1, 2, 1)
 
-
-def test_the_map_is_busy_until_the_hints_it_published_come_back_and_are_built() -> None:
-    """A finding handed to on_hint makes a map that is not built yet: the service stays busy until the
-    hint comes back (as the agent's commit brings it) and its build is done."""
-    async def scenario() -> tuple[list[tuple[tuple[str, str], tuple[tuple[int, int], ...]]], bool, bool, MapResult]:
-        results: list[MapResult] = []
-        handed: list[tuple[tuple[str, str], tuple[tuple[int, int], ...]]] = []
-        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append,
-                             lambda pair, matches: handed.append((pair, matches)), hint_quiet_s=0.05)
-        stop, run, deadline = await built_once(service, [descriptor(lm) for lm in strip_landmarks()], results)
-        loop = asyncio.get_running_loop()
-        await asyncio.sleep(0.3)  # nothing waits for a build; only the hints are out
-        busy_while_out = service.busy
-        for seq, (pair, matches) in enumerate(handed):
-            service.add_hint(models.PairHint(origin="o0", seq=900 + seq, a=pair[0], b=pair[1], matches=matches))
-        while service.busy and loop.time() < deadline:
-            await asyncio.sleep(0.05)
-        idle_once_built = not service.busy
-        stop.set()
-        await run
-        return handed, busy_while_out, idle_once_built, results[-1]
-
-    handed, busy_while_out, idle_once_built, last = asyncio.run(scenario())
-    assert handed and busy_while_out and idle_once_built
-    assert all(last.pairs[pair].accepted for pair, _ in handed) and len(last.aligned) == 1 + len(handed)

@@ -368,8 +368,14 @@ class Agent:
 
     async def _settle(self) -> None:
         """After a replay: let the last map build and the hints it found finish before the run ends."""
-        while self.map.busy or self._commits:
+        while self.map_busy:
             await asyncio.sleep(0.05)
+
+    @property
+    def map_busy(self) -> bool:
+        """The map is not done with what the agent holds: a build runs or waits, or an own record is
+        still being committed (a hint the last build found comes back to the map from its commit)."""
+        return self.map.busy or bool(self._commits)
 
     # --- peers' landmarks ---------------------------------------------------------------------
 
@@ -445,7 +451,7 @@ class Agent:
             sources=self._source_health(),
             map_hash=latest.digest if latest is not None else "",
             position=position,
-            map_busy=self.map.busy,
+            map_busy=self.map_busy,
         )
 
     def _source_health(self) -> dict[str, models.SourceHealth]:

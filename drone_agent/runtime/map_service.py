@@ -46,9 +46,6 @@ WEAK_YAW_SIGMA_DEG = 1.5
 # HINT_WAIT_S after it could have started.
 HINT_QUIET_S = 1.0
 HINT_WAIT_S = 5.0
-# A hint handed to on_hint comes back through the agent's commit, in a few seconds on a crowded machine;
-# until then (or this long, should the commit fail) the map counts as busy: the map it will make is not built.
-HINT_RETURN_S = 30.0
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -112,19 +109,14 @@ class MapService:
         self._hint_quiet_s = hint_quiet_s
         self._hint_wait_s = hint_wait_s
         self._last_hint_at = -float("inf")  # time.monotonic() of the latest hint queued
-        self._returning: dict[Pair, float] = {}  # own findings handed to on_hint, not back yet: when handed
         self._running = False
         self._on_result = on_result
         self._wanted = asyncio.Event()
 
     @property
     def busy(self) -> bool:
-        """True while landmarks or hints wait for a build, a build is running, or a finding it published
-        has not come back as a hint yet (for up to HINT_RETURN_S)."""
-        if self._pending or self._pending_hints or self._wanted.is_set() or self._running:
-            return True
-        oldest = time.monotonic() - HINT_RETURN_S
-        return any(handed > oldest for handed in self._returning.values())
+        """True while landmarks or hints wait for a build, or a build is running."""
+        return bool(self._pending) or bool(self._pending_hints) or self._wanted.is_set() or self._running
 
     def add(self, descriptor: models.LandmarkDescriptor) -> None:
         """Queue one held descriptor for the next build (converted in the worker: the loop only routes)."""
@@ -135,7 +127,6 @@ class MapService:
         """Queue one held pair hint for the next build; an own hint also marks its finding as published."""
         if hint.origin == self.agent:
             self._published[(hint.a, hint.b)] = hint.matches
-            self._returning.pop((hint.a, hint.b), None)
         self._pending_hints.append(to_map_hint(hint))
         self._last_hint_at = time.monotonic()
         self._wanted.set()
@@ -189,7 +180,6 @@ class MapService:
         for pair, found in findings.items():
             if self._on_hint is not None and worth_publishing(self._published.get(pair), found):
                 self._published[pair] = found
-                self._returning[pair] = time.monotonic()
                 self._on_hint(pair, found)
 
 
