@@ -83,18 +83,22 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  {builds} builds of {args.window:g} s windows: {windows:.2f} CPU-s, {windows / once:.1f}x the one build")
     if hints:
         map_hints = [to_map_hint(hint) for hint in hints]
-        spent, verified = [], 0
-        for _ in range(args.repeats):
+
+        def without_hints() -> MapBuilding:
             building = MapBuilding(setup)
             building.build(rows, [])
+            return building
+
+        spent, verified = [], 0
+        for _ in range(args.repeats):
+            building = without_hints()
             start = time.process_time()
             building.build([], map_hints)
             spent.append(time.process_time() - start)
             verified = building.builder.hints_verified
         print(f"  then every hint in one build, as once the flights end: {min(spent):.2f} CPU-s, "
               f"{verified} distinct claims verified for {len(hints)} hints")
-        building = MapBuilding(setup)
-        building.build(rows, [])
+        building = without_hints()
         start = time.process_time()
         for hint in map_hints:
             building.build([], [hint])
