@@ -34,7 +34,7 @@ from drone_agent.mapping.fusion import (
     fuse_landmarks,
 )
 from drone_agent.mapping.hints import NO_HINT, PairHint, hint_matches, verify_hint
-from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.landmark import HISTOGRAM_BINS, MapLandmark
 from drone_agent.mapping.matching import Candidates, candidates_from_scores
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.ransac import WEAK, AlignmentResult, robust_align
@@ -60,13 +60,66 @@ class OriginSet:
     def of(cls, origin: str, landmarks: Iterable[MapLandmark], limit: int | None = None) -> OriginSet:
         """The origin's landmarks by seq; only the `limit` lowest seqs when given."""
         ordered = sorted(landmarks, key=lambda lm: lm.seq)[:limit]
-        seqs = np.array([lm.seq for lm in ordered], dtype=np.int64)
-        positions = np.array([lm.position for lm in ordered], dtype=np.float64).reshape(-1, 3)
-        histograms = np.array([lm.histogram for lm in ordered], dtype=np.uint8).reshape(-1, 512)
+        return cls.of_columns(origin, *_columns([lm.seq for lm in ordered],
+                                                [(lm.position, lm.histogram) for lm in ordered]))
+
+    @classmethod
+    def of_columns(cls, origin: str, seqs: np.ndarray, positions: np.ndarray, histograms: np.ndarray) -> OriginSet:
+        """The origin's landmarks from columns already sorted by seq (kept as given: views stay views)."""
         digest = hashlib.blake2b(origin.encode(), digest_size=16)
         for part in (seqs, positions, histograms):
             digest.update(part.tobytes())
         return cls(origin, seqs, positions, HistogramRows.of(histograms), digest.digest())
+
+
+Row = tuple[np.ndarray, np.ndarray]  # a landmark's position and histogram
+
+
+@dataclass(frozen=True)
+class HeldOrigin:
+    """Every landmark held of one origin, sorted by seq, as read-only columns: what the builder keeps
+    instead of an object per landmark (12,767 landmarks of a 50-drone run: 10.6 MB as objects, 6.9 MB
+    as columns), and what its OriginSet views without a copy."""
+
+    seqs: np.ndarray
+    positions: np.ndarray
+    histograms: np.ndarray
+
+    @classmethod
+    def empty(cls) -> HeldOrigin:
+        return cls(*_columns([], []))
+
+    def __len__(self) -> int:
+        return int(self.seqs.size)
+
+    def where(self, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each of `seqs`: its row here, and whether it is held (the row means nothing where not)."""
+        at = np.searchsorted(self.seqs, seqs)
+        if not len(self):
+            return at, np.zeros(seqs.size, dtype=bool)
+        return at, self.seqs[np.minimum(at, len(self) - 1)] == seqs
+
+    def row(self, index: int) -> Row:
+        return self.positions[index], self.histograms[index]
+
+    def merged(self, seqs: np.ndarray, positions: np.ndarray, histograms: np.ndarray) -> HeldOrigin:
+        """These columns with the rows given put in (distinct seqs): a held seq's row replaced, a new one inserted."""
+        kept = ~np.isin(self.seqs, seqs)
+        every = np.concatenate([self.seqs[kept], seqs])
+        order = np.argsort(every, kind="stable")
+        columns = (every[order], np.concatenate([self.positions[kept], positions])[order],
+                   np.concatenate([self.histograms[kept], histograms])[order])
+        for column in columns:
+            column.setflags(write=False)
+        return HeldOrigin(*columns)
+
+
+def _columns(seqs: Iterable[int], rows: Iterable[Row]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows as (seqs, positions, histograms) columns, in the order given."""
+    listed = list(rows)
+    return (np.fromiter(seqs, dtype=np.int64, count=len(listed)),
+            np.array([p for p, _ in listed], dtype=np.float64).reshape(-1, 3),
+            np.array([h for _, h in listed], dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
 
 
 @dataclass(frozen=True)
@@ -244,7 +297,7 @@ class GlobalMapBuilder:
         self.params = params or MappingParams()
         self.searcher = searcher
         self._cache = None if whole_blocks or self.params.top_k != 1 else CandidateCache(focus=searcher)
-        self._landmarks: dict[str, dict[int, MapLandmark]] = {}
+        self._held: dict[str, HeldOrigin] = {}
         self._hints: dict[tuple[str, str], dict[str, PairHint]] = {}  # pair -> publisher -> latest hint
         self._hinted: set[tuple[str, str]] = set()  # pairs whose hints changed since the last build
         self._searched: dict[tuple[str, str], PairOutcome] = {}  # the searcher's own pairs (hint mode)
@@ -267,24 +320,48 @@ class GlobalMapBuilder:
         Two different records under one (origin, seq) are a peer's fault: counted as a conflict, and the
         smaller encoding kept, so the outcome still does not depend on arrival order.
         """
-        added = 0
+        by_origin: dict[str, list[MapLandmark]] = {}
         for landmark in landmarks:
             if not isinstance(landmark, MapLandmark):
                 raise TypeError(f"expected MapLandmark, got {type(landmark).__name__}")
-            held = self._landmarks.setdefault(landmark.origin, {})
-            previous = held.get(landmark.seq)
+            by_origin.setdefault(landmark.origin, []).append(landmark)
+        return sum(self._add_origin(origin, batch) for origin, batch in by_origin.items())
+
+    def _add_origin(self, origin: str, batch: list[MapLandmark]) -> int:
+        """One origin's landmarks in arrival order, each against what is held or came before it."""
+        held = self._held.get(origin) or HeldOrigin.empty()
+        seqs = np.fromiter((lm.seq for lm in batch), dtype=np.int64, count=len(batch))
+        at, known = held.where(seqs)
+        if not known.any() and np.unique(seqs).size == seqs.size:  # as in flight: every one new, and once
+            taken = {int(seq): (lm.position, lm.histogram) for seq, lm in zip(seqs, batch)}
+            added = len(batch)
+        else:
+            taken, added = self._resolved(batch, held, at.tolist(), known.tolist())
+        if taken:
+            self._held[origin] = held.merged(*_columns(taken, taken.values()))
+            self._dirty.add(origin)
+        return added
+
+    def _resolved(self, batch: list[MapLandmark], held: HeldOrigin, at: list[int], known: list[bool]
+                  ) -> tuple[dict[int, Row], int]:
+        """The rows to store (seq -> row) and how many seqs are new, counting repeats and conflicts;
+        `at` and `known` say where each landmark's seq is held."""
+        taken: dict[int, Row] = {}
+        added = 0
+        for landmark, index, was_held in zip(batch, at, known):
+            arriving = (landmark.position, landmark.histogram)
+            previous = taken.get(landmark.seq) or (held.row(index) if was_held else None)
             if previous is None:
                 added += 1
-            elif previous == landmark:
+            elif _same_row(previous, arriving):
                 self.duplicates += 1
                 continue
             else:
                 self.conflicts += 1
-                if _record_bytes(previous) <= _record_bytes(landmark):
+                if _record_bytes(previous) <= _record_bytes(arriving):
                     continue
-            held[landmark.seq] = landmark
-            self._dirty.add(landmark.origin)
-        return added
+            taken[landmark.seq] = arriving
+        return taken, added
 
     def add_hints(self, hints: Iterable[PairHint]) -> int:
         """Take pair hints; a publisher's later hint for a pair replaces its earlier one. Returns how many
@@ -316,10 +393,12 @@ class GlobalMapBuilder:
         """The map of everything added so far; pairs whose two sides are unchanged come from the cache."""
         if self._built is not None and not self._dirty and not self._hinted:
             return self._built
+        limit = self.params.max_landmarks_per_origin
         for origin in sorted(self._dirty):
-            held = self._landmarks[origin]
-            self.over_cap[origin] = max(0, len(held) - self.params.max_landmarks_per_origin)
-            self._origin_sets[origin] = OriginSet.of(origin, held.values(), self.params.max_landmarks_per_origin)
+            held = self._held[origin]
+            self.over_cap[origin] = max(0, len(held) - limit)
+            self._origin_sets[origin] = OriginSet.of_columns(origin, held.seqs[:limit], held.positions[:limit],
+                                                             held.histograms[:limit])
         dirty, self._dirty = self._dirty, set()
         hinted, self._hinted = self._hinted, set()
         before = dict(self._pairs)
@@ -485,8 +564,12 @@ def _stack(rows: list[HistogramRows]) -> HistogramRows:
     return rows[0].stacked_after(rows[1:])
 
 
-def _record_bytes(landmark: MapLandmark) -> bytes:
-    return landmark.position.tobytes() + landmark.histogram.tobytes()
+def _same_row(a: Row, b: Row) -> bool:
+    return np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _record_bytes(row: Row) -> bytes:
+    return row[0].tobytes() + row[1].tobytes()
 
 
 def build_global_map(landmarks: Iterable[MapLandmark], params: MappingParams | None = None) -> GlobalMap:
