@@ -221,6 +221,7 @@ def test_five_agents_converge_on_an_accurate_map(tmp_path: Path, capsys: pytest.
     held = report["agents"]["d001"]
     assert f"{held['own_landmarks'] + held['peer_landmarks']} landmarks" in replayed, replayed
     assert "the one build" in replayed and "ms each" in replayed and "distinct claims verified" in replayed, replayed
+    assert "MiB as columns" in replayed, replayed
 
 
 def test_partition_healed_and_agent_killed_lose_nothing(tmp_path: Path) -> None:

@@ -7,7 +7,8 @@ Prints, for the agent's landmarks and pair hints (read from a copy of its state,
   flight builds them, and the ratio of that total to the one build;
 - then every pair hint in one build, as they come in a burst once the flights end (and the distinct claims
   verified: the two drones of a pair often publish the same matches), and in a rebuild of its own each;
-- the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks.
+- the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks;
+- the memory the builder holds the landmarks in (columns per origin) against one MapLandmark object each.
     .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
 """
 from __future__ import annotations
@@ -17,12 +18,14 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import gc  # noqa: E402
 import time  # noqa: E402
+import tracemalloc  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from drone_agent.mapping.candidate_cache import CandidateCache  # noqa: E402
-from drone_agent.mapping.global_map import OriginSet  # noqa: E402
+from drone_agent.mapping.global_map import GlobalMapBuilder, OriginSet  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
 from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
 from drone_agent.runtime.map_worker import (  # noqa: E402
@@ -105,6 +108,7 @@ def main(argv: list[str] | None = None) -> None:
         one_by_one = time.process_time() - start
         print(f"  or one rebuild per hint: {one_by_one / len(hints) * 1e3:.0f} ms each, {one_by_one:.2f} CPU-s in all")
     print_candidate_tables(setup.agent, rows)
+    print_held_memory(rows)
 
 
 def print_candidate_tables(agent: str, rows: list[LandmarkRow]) -> None:
@@ -118,6 +122,21 @@ def print_candidate_tables(agent: str, rows: list[LandmarkRow]) -> None:
     all_pairs = everyone.table_bytes
     print(f"  candidate tables: {focused.table_bytes / 2**20:.2f} MiB, all pairs {all_pairs / 2**20:.2f} MiB "
           f"({all_pairs / max(focused.table_bytes, 1):.0f}x)")
+
+
+def print_held_memory(rows: list[LandmarkRow]) -> None:
+    """Python memory (tracemalloc) of the landmarks as one MapLandmark each, then as the builder's columns."""
+    tracemalloc.start()
+    landmarks = to_map_landmarks([row for row in rows if row[4] == MAP_SCHEME])
+    as_objects = tracemalloc.get_traced_memory()[0]
+    builder = GlobalMapBuilder()
+    builder.add(landmarks)
+    del landmarks
+    gc.collect()
+    as_columns = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    print(f"  landmarks held: {as_columns / 2**20:.1f} MiB as columns, {as_objects / 2**20:.1f} MiB as one "
+          f"MapLandmark each ({as_objects / max(as_columns, 1):.1f}x)")
 
 
 if __name__ == "__main__":
