@@ -78,7 +78,7 @@ Row = tuple[np.ndarray, np.ndarray]  # a landmark's position and histogram
 @dataclass(frozen=True)
 class HeldOrigin:
     """Every landmark held of one origin, sorted by seq, as read-only columns: what the builder keeps
-    instead of an object per landmark (12,767 landmarks of a 50-drone run: 10.6 MB as objects, 6.9 MB
+    instead of an object per landmark (12,767 landmarks of a 50-drone run: 10.6 MiB as objects, 6.7 MiB
     as columns), and what its OriginSet views without a copy."""
 
     seqs: np.ndarray
