@@ -145,6 +145,21 @@ def test_conflicting_records_are_counted_and_resolved_independently_of_order() -
     assert maps[0].digest == maps[1].digest
 
 
+def test_repeats_and_conflicts_within_one_batch_count_as_across_batches() -> None:
+    _, _, landmarks = strip_scene(15, [(0, 400), (300, 700)])
+    original = landmarks[3]
+    forged = MapLandmark(original.origin, original.seq, original.position + 40.0, original.histogram)
+    winner, loser = sorted((original, forged), key=lambda lm: lm.position.tobytes() + lm.histogram.tobytes())
+    arrivals = [loser, loser, winner, winner]  # new, a repeat, a conflict the winner takes, a repeat of it
+    at_once, one_by_one = GlobalMapBuilder(), GlobalMapBuilder()
+    assert at_once.add(landmarks[:3] + arrivals + landmarks[4:]) == len(landmarks)
+    added = one_by_one.add(landmarks[:3] + landmarks[4:]) + sum(one_by_one.add([lm]) for lm in arrivals)
+    assert added == len(landmarks)
+    for builder in (at_once, one_by_one):
+        assert (builder.duplicates, builder.conflicts) == (2, 1)
+    assert at_once.build().digest == one_by_one.build().digest
+
+
 def test_wrong_input_types_are_refused() -> None:
     with pytest.raises(TypeError):
         GlobalMapBuilder().add([("a", 1)])  # type: ignore[list-item]
