@@ -238,4 +238,3 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
 
     during, after, prompt = asyncio.run(scenario())
     assert (during, after, prompt) == (1, 2, 1)
-
