@@ -347,21 +347,29 @@ def landmark_count(blobs: dict[tuple[str, int], bytes], key: bytes) -> int:
     return sum(is_landmark(blob, key) for blob in blobs.values())
 
 
-def holds(state_dir: Path, count: int) -> bool:
-    """True when the agent's SQLite state holds exactly `count` landmarks."""
-    return len(held_blobs(state_dir)) == count
+def holds(state_dir: Path, count: int, key: bytes) -> bool:
+    """True when the agent's SQLite state holds exactly `count` landmarks. Its pair hints are not
+    counted: they ride the same table, but a status counts landmarks only."""
+    return landmark_count(held_blobs(state_dir), key) == count
+
+
+def same_records(agents: list[AgentProcess]) -> bool:
+    """True when every agent's SQLite state holds the same records, pair hints included."""
+    return len({frozenset(held_blobs(agent.state_dir)) for agent in agents}) == 1
 
 
 def settle(operator: Operator, agents: list[AgentProcess], absent: int = 0,
            timeout_s: float = SETTLE_S) -> dict[str, models.Status]:
-    """Wait (bounded) until `agents` converge on the full set: every landmark held and in SQLite, and
-    every status showing the hash of that whole set (a map built before the last arrivals does not
+    """Wait (bounded) until `agents` converge on the full set: every landmark held and in SQLite, the
+    same pair hints in every SQLite, and every status showing the hash of that whole set (a map built before the last arrivals does not
     count). Their statuses; asserts on failure with what each agent reports."""
     statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents, absent) and s, timeout_s)
     assert statuses, f"no convergence within {timeout_s}s: {describe(operator.statuses())}"
     total = sum(statuses[a.name].own_landmarks for a in agents) + absent  # type: ignore[index]
     for agent in agents:  # peers' landmarks reach SQLite in batches, every 0.25 s
-        assert wait_for(partial(holds, agent.state_dir, total), BOUND_S, 0.1), agent.name
+        assert wait_for(partial(holds, agent.state_dir, total, operator.key), BOUND_S, 0.1), agent.name
+    # A pair hint a search found just now may still be on its way to the others.
+    assert wait_for(partial(same_records, agents), BOUND_S, 0.1), "the agents' states hold different pair hints"
     full = expected_hash(held_blobs(agents[0].state_dir), operator.key)
 
     def on_full_map() -> dict[str, models.Status] | None:
