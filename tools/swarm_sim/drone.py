@@ -46,6 +46,12 @@ log = logging.getLogger("tools.swarm_sim.drone")
 # two cores lag in bursts (a catch-up, a map build); a few seconds of frames ride those out.
 CAMERA_BUFFER_FRAMES = 8
 TAKEOFF_POLL_S = 0.2  # how often a drone on the pad looks for the swarm's takeoff
+# Fifty drones on one machine hold ~2,300 Zenoh links, and an idle link sends a keep-alive every lease / 4.
+# At Zenoh's 10 s lease the idle mesh took 0.22-0.23 cores, once the flights end and the map workers need
+# them; at 30 s, 0.07-0.09 (tools/bench_idle_mesh.py). In a 50-drone run Zenoh's threads took 0.07-0.1 cores
+# after the last landmark, against 0.2-0.25. On loopback a drone that dies closes its sockets and its peers
+# hear at once: the lease only bounds how long a link that falls silent goes unnoticed.
+SIM_LINK_LEASE_MS = 30_000
 
 
 def agent_config(run: RunFile, name: str) -> AgentConfig:
@@ -60,7 +66,7 @@ def agent_config(run: RunFile, name: str) -> AgentConfig:
                    "intrinsics": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy}},
         "mavlink": {"connection": f"udpin:127.0.0.1:{node.mavlink_port}"},
         "zenoh": {"mode": node.zenoh_mode, "listen": node.listen, "connect": node.connect,
-                  "multicast_scouting": False},
+                  "multicast_scouting": False, "overrides": {"transport/link/tx/lease": SIM_LINK_LEASE_MS}},
         "logging": {"level": "INFO"},
     })
 
