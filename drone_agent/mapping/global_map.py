@@ -306,6 +306,8 @@ class GlobalMapBuilder:
         self._pairs: dict[tuple[str, str], PairOutcome] = {}
         self._built: GlobalMap | None = None
         self._fused_pairs: frozenset[tuple[str, str]] = frozenset()
+        self._assembled_pairs: dict[tuple[str, str], PairOutcome] = {}  # the pairs `_built` was assembled from
+        self._origins_changed = False  # an origin's landmarks changed since `_built` was assembled
         self._placement: tuple[bytes, dict[str, OriginFrame], Dropped] | None = None
         self.duplicates = 0
         self.conflicts = 0
@@ -389,10 +391,11 @@ class GlobalMapBuilder:
                                          self._origin_sets[b].seqs[inliers.index_b], limit)
         return found
 
-    def build(self) -> GlobalMap:
-        """The map of everything added so far; pairs whose two sides are unchanged come from the cache."""
-        if self._built is not None and not self._dirty and not self._hinted:
-            return self._built
+    def search(self) -> None:
+        """The first half of a build: realign the pairs that changed (in hint mode the searcher's own and
+        the hinted), so that findings() is current. build() does it too, then assembles the map."""
+        if not self._dirty and not self._hinted:
+            return
         limit = self.params.max_landmarks_per_origin
         for origin in sorted(self._dirty):
             held = self._held[origin]
@@ -401,7 +404,7 @@ class GlobalMapBuilder:
                                                              held.histograms[:limit])
         dirty, self._dirty = self._dirty, set()
         hinted, self._hinted = self._hinted, set()
-        before = dict(self._pairs)
+        self._origins_changed = self._origins_changed or bool(dirty)
         self.pairs_recomputed = self.pairs_realigned = self.hints_verified = 0
         names = sorted(self._origin_sets)
         if self._cache is not None:
@@ -416,13 +419,20 @@ class GlobalMapBuilder:
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
                 self._pairs[pair] = self._from_hints(*pair, self._pairs[pair].match, self._pairs[pair].candidate_key)
+
+    def build(self) -> GlobalMap:
+        """The map of everything added so far; pairs whose two sides are unchanged come from the cache."""
+        self.search()
         fused_pairs = frozenset(self._hints)  # hint mode: the pairs whose matches fusion reads
-        if (self._built is not None and not dirty and fused_pairs == self._fused_pairs
-                and self._pairs.keys() == before.keys()
-                and all(_same_outcome(before[key], outcome) for key, outcome in self._pairs.items())):
+        assembled = self._assembled_pairs
+        if (self._built is not None and not self._origins_changed and fused_pairs == self._fused_pairs
+                and self._pairs.keys() == assembled.keys()
+                and all(_same_outcome(assembled[key], outcome) for key, outcome in self._pairs.items())):
             return self._built  # a hint that changed no pair's outcome (most republished ones): the same map
         self._fused_pairs = fused_pairs
-        self._built = self._assemble(names)
+        self._built = self._assemble(sorted(self._origin_sets))
+        self._assembled_pairs = dict(self._pairs)
+        self._origins_changed = False
         return self._built
 
     def _examine(self, names: list[str], touched: set[str]) -> set[tuple[str, str]]:
