@@ -13,10 +13,10 @@ import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.runtime.map_service import MapResult, MapService, worth_publishing
+from drone_agent.runtime.map_service import MapResult, MapService
 from drone_agent.mapping.hints import PairHint
 from drone_agent.runtime.map_worker import (PIPE_BYTES, MapBuilding, MapWorker, Setup, landmark_row, to_map_landmark,
-                                           to_map_landmarks, widen_pipe)
+                                           to_map_landmarks, widen_pipe, worth_publishing)
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -71,6 +71,50 @@ def test_a_build_that_changes_nothing_serves_the_snapshot_already_sealed_but_a_n
     origin, seq, position, sigma, scheme, histogram = next(row for row in rows if row[0] == "o2")  # its own
     with_new_sigma = building.build([(origin, seq, position, sigma + 1.0, scheme, histogram)], [])
     assert with_new_sigma.digest == first.digest and with_new_sigma.snapshot != first.snapshot
+
+
+def test_a_build_whose_findings_go_out_only_searches_and_the_map_is_assembled_once_they_come_back() -> None:
+    """The map places origins through hints only, so one assembled before the searcher's own hints are
+    back would be rebuilt at once: the build that finds them serves the last map, and the next one,
+    with them, serves what one build of everything gives."""
+    landmarks = strip_landmarks()
+    rows = [landmark_row(descriptor(lm)) for lm in landmarks]
+    mine = [row for row in rows if row[0] in ("o0", "o2", "o3")]
+    building = MapBuilding(Setup("o0", SWARM, KEY, MappingParams()))
+    first = building.build(mine, [])
+    found = building.build([row for row in rows if row[0] == "o1"], [])
+    assert found.deferred and ("o0", "o1") in found.findings
+    assert (found.digest, found.snapshot, found.landmarks) == (first.digest, first.snapshot, first.landmarks)
+    own = [PairHint("o0", 500 + k, a, b, matches) for k, ((a, b), matches) in enumerate(sorted(found.findings.items()))]
+    back = building.build([], own)
+    assert not back.deferred and back.findings == {} and back.landmarks == len(rows)
+    assert back.frames["o1"].root == back.frames["o0"].root  # placed through the hint that came back
+    at_once = MapBuilding(Setup("o0", SWARM, KEY, MappingParams()))
+    assert at_once.build(rows, own).digest == back.digest
+
+
+def test_a_map_whose_findings_never_come_back_is_assembled_all_the_same() -> None:
+    """No hint returns (nobody publishes them here): after the hints' quiet time the service builds the map
+    of everything it holds instead of serving the last one for ever."""
+    async def scenario() -> tuple[MapResult, bool, int]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        results: list[MapResult] = []
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append, hint_quiet_s=0.2)
+        stop, run, deadline = await built_once(service, [d for d in landmarks if d.origin != "o1"], results)
+        for d in landmarks:
+            if d.origin == "o1":
+                service.add(d)
+        loop = asyncio.get_running_loop()
+        while (len(results) < 2 or service.busy) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        builds, busy = service.builds, service.busy
+        stop.set()
+        await run
+        return results[-1], busy, builds
+
+    last, busy, builds = asyncio.run(scenario())
+    assert not busy and builds == 3  # the first map, the search that found o0-o1, the map of everything
+    assert last.landmarks == len(strip_landmarks())
 
 
 def test_services_that_trade_only_hints_converge_on_one_aligned_map() -> None:

@@ -7,6 +7,9 @@ Prints, for the agent's landmarks and pair hints (read from a copy of its state,
   flight builds them, and the ratio of that total to the one build;
 - then every pair hint in one build, as they come in a burst once the flights end (and the distinct claims
   verified: the two drones of a pair often publish the same matches), and in a rebuild of its own each;
+- once the flights end, as a worker starved during them builds: the search of the landmarks it has not
+  built yet (half of them), then every hint. Its search finds what the agent publishes, so the map is
+  assembled only once its hints are back; against a search that assembles a map too (the baseline);
 - the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks;
 - the memory the builder holds the landmarks in (columns per origin) against one MapLandmark object each.
     .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
@@ -26,6 +29,7 @@ from pathlib import Path  # noqa: E402
 
 from drone_agent.mapping.candidate_cache import CandidateCache  # noqa: E402
 from drone_agent.mapping.global_map import GlobalMapBuilder, OriginSet  # noqa: E402
+from drone_agent.mapping.hints import PairHint  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
 from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
 from drone_agent.runtime.map_worker import (  # noqa: E402
@@ -107,8 +111,31 @@ def main(argv: list[str] | None = None) -> None:
             building.build([], [hint])
         one_by_one = time.process_time() - start
         print(f"  or one rebuild per hint: {one_by_one / len(hints) * 1e3:.0f} ms each, {one_by_one:.2f} CPU-s in all")
+        print_after_flights(setup, rows, map_hints, args.repeats)
     print_candidate_tables(setup.agent, rows)
     print_held_memory(rows)
+
+
+def print_after_flights(setup: Setup, rows: list[LandmarkRow], hints: list[PairHint], repeats: int) -> None:
+    """The search of the second half of the landmarks, then every hint: deferring the search's map or not."""
+    half = len(rows) // 2
+
+    def after_flights(always_assemble: bool) -> tuple[float, bool]:
+        spent, deferred = [], False
+        for _ in range(repeats):
+            building = MapBuilding(setup, always_assemble=always_assemble)
+            building.build(rows[:half], [])  # during the flights
+            start = time.process_time()
+            deferred = building.build(rows[half:], []).deferred
+            building.build([], hints)
+            spent.append(time.process_time() - start)
+        return min(spent), deferred
+
+    deferring, deferred = after_flights(False)
+    assembling, _ = after_flights(True)
+    print(f"  once the flights end, the search then every hint: {deferring:.2f} CPU-s "
+          f"({'the search deferred its map' if deferred else 'the search found nothing to publish'}), "
+          f"{assembling:.2f} assembling a map at each ({assembling / deferring:.2f}x)")
 
 
 def print_candidate_tables(agent: str, rows: list[LandmarkRow]) -> None:

@@ -21,7 +21,7 @@ from protocol import models
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint", "worth_publishing"]
+__all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint"]
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
 # The a-contrario bound per pair (expected chance fits as well supported), Bonferroni-corrected for
@@ -74,17 +74,6 @@ def to_map_hint(hint: models.PairHint) -> PairHint:
     return PairHint(hint.origin, hint.seq, hint.a, hint.b, hint.matches)
 
 
-def worth_publishing(previous: Matches | None, found: Matches) -> bool:
-    """A finding goes out when it is the pair's first, or has a quarter more inliers than the last sent.
-
-    Peers refit a hint over their own candidates, so an older hint of the same alignment already
-    brings in the newer inliers: a hint per rebuild would cost bytes and tell nothing new.
-    """
-    if len(found) < 2:
-        return False
-    return previous is None or len(found) >= max(len(previous) + 2, 1.25 * len(previous))
-
-
 class MapService:
     """Feeds the map worker in batches and keeps its latest result for the agent."""
 
@@ -104,7 +93,6 @@ class MapService:
         self.worker: MapWorker | None = None
         self._pending: list[LandmarkRow] = []
         self._pending_hints: list[PairHint] = []
-        self._published: dict[Pair, Matches] = {}
         self._on_hint = on_hint
         self._hint_quiet_s = hint_quiet_s
         self._hint_wait_s = hint_wait_s
@@ -124,9 +112,7 @@ class MapService:
         self._wanted.set()
 
     def add_hint(self, hint: models.PairHint) -> None:
-        """Queue one held pair hint for the next build; an own hint also marks its finding as published."""
-        if hint.origin == self.agent:
-            self._published[(hint.a, hint.b)] = hint.matches
+        """Queue one held pair hint (a peer's or our own) for the next build."""
         self._pending_hints.append(to_map_hint(hint))
         self._last_hint_at = time.monotonic()
         self._wanted.set()
@@ -156,11 +142,17 @@ class MapService:
                     result = await self.worker.build(batch, hints)
                 finally:
                     self._running = False
-                self.latest = result
                 self.builds += 1
                 self.build_cpu_s += result.build_cpu_s
-                self._on_result(result)
-                self._publish_findings(result.findings)
+                if result.deferred:  # its findings come back as own hints; should none come, it assembles anyway
+                    self._last_hint_at = time.monotonic()
+                    self._wanted.set()
+                else:
+                    self.latest = result
+                    self._on_result(result)
+                if self._on_hint is not None:
+                    for pair, found in result.findings.items():
+                        self._on_hint(pair, found)
                 idle = result.build_cpu_s * (1.0 / self.build_share - 1.0)
                 await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
@@ -175,12 +167,6 @@ class MapService:
             if time.monotonic() >= wake:
                 return
             await _sleep_unless(stop, wake - time.monotonic())
-
-    def _publish_findings(self, findings: dict[Pair, Matches]) -> None:
-        for pair, found in findings.items():
-            if self._on_hint is not None and worth_publishing(self._published.get(pair), found):
-                self._published[pair] = found
-                self._on_hint(pair, found)
 
 
 async def _wait_either(event: asyncio.Event, stop: asyncio.Event) -> None:

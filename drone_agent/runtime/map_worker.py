@@ -23,7 +23,7 @@ import struct
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import IO, BinaryIO
 
 import numpy as np
@@ -79,7 +79,21 @@ class MapResult:
     landmarks: int
     build_s: float
     build_cpu_s: float  # the worker's own CPU time: what the build really took from the machine
-    findings: dict[Pair, Matches]
+    findings: dict[Pair, Matches]  # what the agent's own search found that is worth publishing as hints
+    # The build only searched: its findings go out as hints and the map is the last one, assembled
+    # again once they come back (until then, one assembled now would be rebuilt at once).
+    deferred: bool = False
+
+
+def worth_publishing(previous: Matches | None, found: Matches) -> bool:
+    """A finding goes out when it is the pair's first, or has a quarter more inliers than the last sent.
+
+    Peers refit a hint over their own candidates, so an older hint of the same alignment already
+    brings in the newer inliers: a hint per rebuild would cost bytes and tell nothing new.
+    """
+    if len(found) < 2:
+        return False
+    return previous is None or len(found) >= max(len(previous) + 2, 1.25 * len(previous))
 
 
 def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
@@ -152,13 +166,17 @@ def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
 class MapBuilding:
     """The worker's state: the builder and what it was fed. Pure: no process, no I/O."""
 
-    def __init__(self, setup: Setup) -> None:
+    def __init__(self, setup: Setup, always_assemble: bool = False) -> None:
+        """`always_assemble` assembles a map even when its findings are about to come back (the bench's baseline)."""
         self.setup = setup
+        self._always_assemble = always_assemble
         self._builder = GlobalMapBuilder(setup.params, searcher=setup.agent)
         self._full_rotation = setup.params.model is Model.RIGID6
         self._sigmas: dict[tuple[str, int], float] = {}
         self._held = 0
         self._unsupported: set[str] = set()  # histogram schemes seen that the map cannot compare
+        self._published: dict[Pair, Matches] = {}  # per own pair, the matches last sent (or held) as a hint
+        self._last: MapResult | None = None  # the last build that assembled a map
         self._too_large_logged = False
         # The map last served and its snapshot: (map, consensus origin, aligned origins, fused count, sealed).
         self._served: tuple[GlobalMap, str, tuple[str, ...], int, bytes | None] | None = None
@@ -180,19 +198,27 @@ class MapBuilding:
                                 row[4][:32], MAP_SCHEME)
                 continue
             key = (row[0], row[1])
-            sigma_changed = sigma_changed or self._sigmas.get(key) != row[3]
+            sigma_changed = sigma_changed or self._sigmas.get(key, row[3]) != row[3]  # a held one, again
             self._sigmas[key] = row[3]
             mapped.append(row)
         self._held += self._builder.add(to_map_landmarks(mapped))
         self._builder.add_hints(hints)
+        self._published.update((hint.pair, hint.matches) for hint in hints if hint.publisher == self.setup.agent)
+        self._builder.search()
+        news = {pair: found for pair, found in self._builder.findings(models.MAX_HINT_MATCHES).items()
+                if worth_publishing(self._published.get(pair), found)}
+        self._published.update(news)
+        if news and self._last is not None and not sigma_changed and not self._always_assemble:
+            return replace(self._last, build_s=time.perf_counter() - started,
+                           build_cpu_s=time.process_time() - started_cpu, findings=news, deferred=True)
         built = self._builder.build()
         if self._served is None or self._served[0] is not built or sigma_changed:
             wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
             self._served = (built, wire.consensus_origin, tuple(wire.frames), len(wire.landmarks), self._seal(wire))
         _, consensus, aligned, fused, sealed = self._served  # the same map as last time: its snapshot as sealed
-        findings = self._builder.findings(models.MAX_HINT_MATCHES)
-        return MapResult(built.digest, built.frames, built.pairs, consensus, aligned, fused, sealed, self._held,
-                         time.perf_counter() - started, time.process_time() - started_cpu, findings)
+        self._last = MapResult(built.digest, built.frames, built.pairs, consensus, aligned, fused, sealed, self._held,
+                               time.perf_counter() - started, time.process_time() - started_cpu, news)
+        return self._last
 
     def _seal(self, wire: Snapshot) -> bytes | None:
         try:
