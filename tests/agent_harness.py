@@ -361,8 +361,9 @@ def same_records(agents: list[AgentProcess]) -> bool:
 def settle(operator: Operator, agents: list[AgentProcess], absent: int = 0,
            timeout_s: float = SETTLE_S) -> dict[str, models.Status]:
     """Wait (bounded) until `agents` converge on the full set: every landmark held and in SQLite, the
-    same pair hints in every SQLite, and every status showing the hash of that whole set (a map built before the last arrivals does not
-    count). Their statuses; asserts on failure with what each agent reports."""
+    same pair hints in every SQLite, and every status showing the hash of that whole set (a map built
+    before the last arrivals does not count). Their statuses; asserts on failure with what each agent
+    reports."""
     statuses = wait_for(lambda: (s := operator.statuses()) and converged(s, agents, absent) and s, timeout_s)
     assert statuses, f"no convergence within {timeout_s}s: {describe(operator.statuses())}"
     total = sum(statuses[a.name].own_landmarks for a in agents) + absent  # type: ignore[index]
