@@ -93,6 +93,39 @@ def test_a_build_whose_findings_go_out_only_searches_and_the_map_is_assembled_on
     assert at_once.build(rows, own).digest == back.digest
 
 
+def test_the_map_waits_for_its_findings_to_come_back_as_own_hints_before_assembling() -> None:
+    """The agent commits a finding before the map takes it back (here 1 s, five times the hints' quiet
+    time): the next build waits for it rather than assembling a map without it, then another with it."""
+    async def scenario() -> tuple[MapResult, int]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        results: list[MapResult] = []
+        seqs = iter(range(500, 600))
+
+        def commit_then_take_back(pair: tuple[str, str], matches: tuple[tuple[int, int], ...]) -> None:
+            hint = models.PairHint(origin="o0", seq=next(seqs), a=pair[0], b=pair[1], matches=matches)
+            asyncio.get_running_loop().call_later(1.0, service.add_hint, hint)
+
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append, commit_then_take_back,
+                             hint_quiet_s=0.2)
+        stop, run, deadline = await built_once(service, [d for d in landmarks if d.origin != "o1"], results)
+        await asyncio.sleep(1.5)  # the first map's findings are back
+        for d in landmarks:
+            if d.origin == "o1":
+                service.add(d)
+        loop = asyncio.get_running_loop()
+        while (results[-1].landmarks < len(landmarks) or service.busy) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        builds = service.builds
+        stop.set()
+        await run
+        return results[-1], builds
+
+    last, builds = asyncio.run(scenario())
+    # the first map and its hints' rebuild; the search that found o0-o1 (no map); the map with its hint
+    assert builds == 4 and last.landmarks == len(strip_landmarks())
+    assert last.frames["o1"].root == last.frames["o0"].root
+
+
 def test_a_map_whose_findings_never_come_back_is_assembled_all_the_same() -> None:
     """No hint returns (nobody publishes them here): after the hints' quiet time the service builds the map
     of everything it holds instead of serving the last one for ever."""

@@ -97,6 +97,8 @@ class MapService:
         self._hint_quiet_s = hint_quiet_s
         self._hint_wait_s = hint_wait_s
         self._last_hint_at = -float("inf")  # time.monotonic() of the latest hint queued
+        self._coming_back: set[Pair] = set()  # findings of a build that only searched, not back as own hints yet
+        self._arrived = asyncio.Event()  # a landmark, or the last of those findings: a settling wait looks again
         self._running = False
         self._on_result = on_result
         self._wanted = asyncio.Event()
@@ -109,10 +111,15 @@ class MapService:
     def add(self, descriptor: models.LandmarkDescriptor) -> None:
         """Queue one held descriptor for the next build (converted in the worker: the loop only routes)."""
         self._pending.append(landmark_row(descriptor))
+        self._arrived.set()
         self._wanted.set()
 
     def add_hint(self, hint: models.PairHint) -> None:
         """Queue one held pair hint (a peer's or our own) for the next build."""
+        if hint.origin == self.agent and self._coming_back:
+            self._coming_back.discard((hint.a, hint.b))
+            if not self._coming_back:
+                self._arrived.set()
         self._pending_hints.append(to_map_hint(hint))
         self._last_hint_at = time.monotonic()
         self._wanted.set()
@@ -144,8 +151,9 @@ class MapService:
                     self._running = False
                 self.builds += 1
                 self.build_cpu_s += result.build_cpu_s
-                if result.deferred:  # its findings come back as own hints; should none come, it assembles anyway
+                if result.deferred:  # assembled once its findings are back as own hints, or when none came
                     self._last_hint_at = time.monotonic()
+                    self._coming_back = set(result.findings) if self._on_hint is not None else set()
                     self._wanted.set()
                 else:
                     self.latest = result
@@ -160,9 +168,18 @@ class MapService:
             log.info("map: %d builds, %.1f CPU-s in the worker", self.builds, self.build_cpu_s)
 
     async def _let_hints_settle(self, stop: asyncio.Event) -> None:
-        """While only hints wait, until none came for hint_quiet_s or hint_wait_s is over (see HINT_QUIET_S)."""
+        """While only hints wait, until none came for hint_quiet_s or hint_wait_s is over (see HINT_QUIET_S);
+        first, until the findings of a build that only searched are back as own hints."""
         give_up = time.monotonic() + self._hint_wait_s
         while not self._pending and not stop.is_set():
+            if self._coming_back:
+                self._arrived.clear()
+                try:
+                    await asyncio.wait_for(_wait_either(self._arrived, stop), max(0.0, give_up - time.monotonic()))
+                except TimeoutError:
+                    self._coming_back = set()  # not all came (a commit failed): build without them
+                    return
+                continue
             wake = min(self._last_hint_at + self._hint_quiet_s, give_up)
             if time.monotonic() >= wake:
                 return
