@@ -16,14 +16,14 @@ from collections.abc import Callable
 
 from drone_agent.mapping import MappingParams, Model
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import MAP_SCHEME, LandmarkRow, MapResult, MapWorker, Setup, landmark_row
+from drone_agent.runtime.map_worker import (MAP_SCHEME, LandmarkRow, MapResult, MapWorker, Matches, Pair, Setup,
+                                             landmark_row)
 from protocol import models
 
 log = logging.getLogger(__name__)
 
 __all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint"]
-Pair = tuple[str, str]
-Matches = tuple[tuple[int, int], ...]
+
 # The a-contrario bound per pair (expected chance fits as well supported), Bonferroni-corrected for
 # the pairs a searcher tests. At 1.0 one 50-drone run accepted a 7-inlier edge that chance explains
 # 0.64 times and put an origin 162 degrees off; at 0.1 another accepted a 17-inlier edge at 0.086 and
