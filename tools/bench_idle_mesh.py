@@ -70,7 +70,8 @@ def established_links(ports: Sequence[int]) -> int:
     wanted, count = set(ports), 0
     with open("/proc/net/tcp") as table:
         for line in table.readlines()[1:]:
-            local, state = line.split()[1], line.split()[3]
+            fields = line.split()
+            local, state = fields[1], fields[3]
             if state == "01" and int(local.split(":")[1], 16) in wanted:
                 count += 1
     return count
