@@ -3,8 +3,8 @@
 Measured (tools/eval_real_merge.py prints it): the estimation stage meets the target on the true pairs
 (yaw 0.13 deg, 2.9 m), but histogram matching does not deliver them: 1646 pairs pass 0.6, 12 true.
 With the paper's 3x3 bins the library defaults refuse the merge (no wild transform), and a loose
-setting finds yaw within 3 deg but translation ~16 m. With the agent's own settings (7x7 bins, the
-matching of runtime.map_service.mapping_params) the merge meets issue 4's target (1.1 deg, 6.3 m).
+setting keeps a fit that chance explains thousands of times over. With the agent's own settings (7x7
+bins, the matching of runtime.map_service.mapping_params) the merge meets issue 4's target (1.1 deg, 6.3 m).
 """
 from __future__ import annotations
 
@@ -54,13 +54,16 @@ def test_default_merge_accepts_no_wild_transform(flights: Flights) -> None:
         assert report.yaw_error_deg <= YAW_TARGET_DEG and report.translation_error_m <= TRANSLATION_TARGET_M
 
 
-def test_loose_matching_recovers_yaw_within_3_degrees(flights: Flights) -> None:
-    """Translation stays above the 10 m target here (printed), so only the yaw is asserted."""
+def test_loose_matching_on_the_papers_bins_keeps_a_fit_chance_explains(flights: Flights) -> None:
+    """Even loose matching (top 3, 10 m, no significance test) leaves the paper's 3x3 bins to chance: the
+    few true candidates (4 of 97) hold up a 4-5 inlier fit, and chance alone gives thousands as well
+    supported, so RANSAC's draws pick the winner. At bin centres 256 iterations kept a right one (1.4 deg)
+    and 4096 one 85 deg off. The defaults' significance test refuses such fits (see the test above)."""
     loose = MappingParams(top_k=3, inlier_threshold_m=10.0, fusion_radius_m=10.0, max_false_alarms=math.inf)
     report = eval_real_merge.evaluate(*flights, loose)
     print("\n" + "\n".join(report.lines()))
-    assert report.accepted and report.true_inliers == report.inliers
-    assert report.yaw_error_deg <= YAW_TARGET_DEG
+    assert report.true_candidates >= loose.min_inliers
+    assert report.accepted and report.false_alarms > 100
 
 
 def test_the_agents_own_settings_meet_the_target(village_dir: Path) -> None:
