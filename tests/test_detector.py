@@ -37,9 +37,34 @@ def test_a_red_roof_in_one_bin_is_the_landmark() -> None:
     assert len(found) == 1
     (landmark,) = found
     assert landmark.frame is roof and landmark.t == 120.0 and landmark.frame_index == 21
-    assert landmark.bin == (1, 2) and landmark.rect == (80, 30, 40, 30) and landmark.centre == (100.0, 45.0)
+    assert landmark.bin == (1, 2) and landmark.rect == (80, 30, 40, 30)
+    assert landmark.pixel == pytest.approx((100.0, 45.0), abs=0.5)  # the roof fills the bin's middle
     assert 0.0 < landmark.density < 1.0
     np.testing.assert_array_equal(landmark.bin_pixels(), roof[30:60, 80:120])
+
+
+def _landmark_of(frames: list[np.ndarray]) -> LandmarkCandidate:
+    detector = LandmarkDetector(warmup=5)
+    found = [c for index, frame in enumerate(frames) for c in detector.update(frame, float(index))]
+    (landmark,) = found + detector.finish()
+    return landmark
+
+
+def test_the_landmark_lies_where_the_novelty_is_in_its_bin() -> None:
+    field = np.full((90, 120, 3), (70, 120, 90), dtype=np.uint8)
+    frames = [field.copy() for _ in range(30)]
+    frames[20][31:39, 108:119] = (40, 40, 200)  # a small roof in the bin's top right sub-bin (106..120, 30..40)
+    landmark = _landmark_of(frames)
+    assert landmark.bin == (1, 2)
+    u, v = landmark.pixel
+    assert 106 <= u <= 120 and 30 <= v <= 40  # not the bin's centre (100, 45)
+
+
+def test_a_bin_that_changes_evenly_keeps_its_centre() -> None:
+    frames = [np.full((90, 120, 3), (70, 120, 90), dtype=np.uint8) for _ in range(30)]
+    frames[20][30:60, 80:120] = (40, 40, 200)  # the whole bin turns red: no sub-bin stands out
+    landmark = _landmark_of(frames)
+    assert landmark.pixel == pytest.approx((100.0, 45.0), abs=0.5)
 
 
 @pytest.mark.parametrize("shape", [(479, 641), (361, 643), (37, 29)])

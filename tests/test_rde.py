@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drone_agent.perception.frames import Grid, bin_vectors
+from drone_agent.perception.frames import Grid, bin_vectors, sub_bins
 from drone_agent.perception.rde import RecursiveDensity
 
 GRIDS = [Grid(), Grid(1, 1, 1, 1), Grid(2, 4, 3, 2), Grid(4, 3, 2, 5)]
@@ -44,6 +44,20 @@ def _random_frames(rng: np.random.Generator, count: int, height: int, width: int
 def test_bin_vectors_are_exact_sub_bin_means(grid: Grid, shape: tuple[int, int]) -> None:
     frame = np.random.default_rng(3).integers(0, 256, size=(*shape, 3), dtype=np.uint8)
     assert np.allclose(bin_vectors(frame, grid), _direct_bin_vectors(frame, grid), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("grid", GRIDS, ids=lambda g: f"{g.rows}x{g.cols}/{g.sub_rows}x{g.sub_cols}")
+def test_one_bins_sub_bins_are_its_vector_and_centres_tile_it(grid: Grid) -> None:
+    frame = np.random.default_rng(4).integers(0, 256, size=(37, 53, 3), dtype=np.uint8)
+    vectors = bin_vectors(frame, grid)
+    for row in range(grid.rows):
+        for col in range(grid.cols):
+            means, centres = sub_bins(frame, grid, row, col)
+            assert np.allclose(means.reshape(-1), vectors[row * grid.cols + col], atol=1e-12, rtol=0)
+            x, y, w, h = grid.bin_rect(row, col, 37, 53)
+            assert centres.shape == (grid.sub_rows * grid.sub_cols, 2)
+            assert np.all((centres[:, 0] > x) & (centres[:, 0] < x + w) & (centres[:, 1] > y) & (centres[:, 1] < y + h))
+            assert np.allclose(centres.mean(axis=0), (x + w / 2, y + h / 2), atol=1.0)
 
 
 def test_bin_vector_channels_are_bgr() -> None:

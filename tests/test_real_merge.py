@@ -1,10 +1,10 @@
 """Real data: two flights cut from the phantom3-village survey, merged and checked against the trajectory.
 
 Measured (tools/eval_real_merge.py prints it): the estimation stage meets the target on the true pairs
-(yaw 0.13 deg, 2.9 m), but histogram matching does not deliver them: 1646 pairs pass 0.6, 12 true.
+(yaw 0.34 deg, 2.3 m), but histogram matching does not deliver them: 1646 pairs pass 0.6, 23 true.
 With the paper's 3x3 bins the library defaults refuse the merge (no wild transform), and a loose
 setting keeps a fit that chance explains thousands of times over. With the agent's own settings (7x7
-bins, the matching of runtime.map_service.mapping_params) the merge meets issue 4's target (1.1 deg, 6.3 m).
+bins, the matching of runtime.map_service.mapping_params) the merge meets issue 4's target (1.2 deg, 8.5 m).
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def test_default_merge_accepts_no_wild_transform(flights: Flights) -> None:
 
 def test_loose_matching_on_the_papers_bins_keeps_a_fit_chance_explains(flights: Flights) -> None:
     """Even loose matching (top 3, 10 m, no significance test) leaves the paper's 3x3 bins to chance: the
-    few true candidates (4 of 97) hold up a 4-5 inlier fit, and chance alone gives thousands as well
+    few true candidates (4-6 of 97) hold up a 4-5 inlier fit, and chance alone gives thousands as well
     supported, so RANSAC's draws pick the winner. At bin centres 256 iterations kept a right one (1.4 deg)
     and 4096 one 85 deg off. The defaults' significance test refuses such fits (see the test above)."""
     loose = MappingParams(top_k=3, inlier_threshold_m=10.0, fusion_radius_m=10.0, max_false_alarms=math.inf)

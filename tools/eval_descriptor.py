@@ -109,7 +109,7 @@ def detect(data: Path) -> list[Landmark]:
             c, int(strip_of[row]),
             project(rect_corners(0, 0, width, height), pose, plane),
             project(rect_corners(*c.rect), pose, plane),
-            project(np.array([c.centre]), pose, plane)[0],
+            project(np.array([c.pixel]), pose, plane)[0],
         ))
     return landmarks
 
@@ -153,7 +153,7 @@ def main(data: Path) -> None:
         np.array([landmarks[i].ground_point - landmarks[j].ground_point for i, j in pairs]), axis=1)
     near = distance < DISTANCE_TRUTH_M
     print(f"truth 'overlap': the described regions' ground footprints overlap >= {OVERLAP_TRUTH:.0%} of the smaller;"
-          f"\ntruth 'position': the two landmark ground points (bin centres) are < {DISTANCE_TRUTH_M:g} m apart")
+          f"\ntruth 'position': the two landmarks' ground points are < {DISTANCE_TRUTH_M:g} m apart")
     for region in ("frame", "bin"):
         footprint = [l.frame_footprint if region == "frame" else l.bin_footprint for l in landmarks]
         same = np.array([overlap(footprint[i], footprint[j]) >= OVERLAP_TRUTH for i, j in pairs])

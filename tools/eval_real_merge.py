@@ -1,11 +1,12 @@
 """Merge two real flights cut from the phantom3-village survey and compare with the trajectory's truth.
 
 The survey is split at the middle of its time span into two "drones" (no frame in both). Each runs its
-own LandmarkDetector; a landmark's position is the ground point under its bin centre, cast with the
-trajectory pose, intrinsics fx=fy=1220/3, cx=320, cy=180 and the survey's fitted ground plane, then
-written in that flight's own start frame (NED, origin on the ground under its first pose) turned by an
-arbitrary yaw. The global map's b_from_a is compared with the transform those frames imply, and each
-stage is scored against truth: detection (shared places), descriptor, matching, estimation.
+own LandmarkDetector; a landmark's position is the ground point under its pixel (the novelty in its
+bin, see detector.novelty_pixel), cast with the trajectory pose, intrinsics fx=fy=1220/3, cx=320,
+cy=180 and the survey's fitted ground plane, then written in that flight's own start frame (NED,
+origin on the ground under its first pose) turned by an arbitrary yaw. The global map's b_from_a is
+compared with the transform those frames imply, and each stage is scored against truth: detection
+(shared places), descriptor, matching, estimation.
 Usage: python -m tools.eval_real_merge [DATA_DIR] [--threshold-m M] [--min-correlation C] [--top-k K]
        [--max-false-alarms F]   (e.g. --top-k 3 --threshold-m 10 --max-false-alarms inf)
 """
@@ -119,7 +120,7 @@ def fly(origin: str, paths: list[Path], trajectory: np.ndarray, plane: tuple[np.
     landmarks, world_points = [], []
     for seq, candidate in enumerate(found):
         pose = trajectory[row_of[f"{candidate.t:.6f}"]]
-        ground_enu = np.append(project(np.array([candidate.centre]), pose, plane)[0], 0.0)
+        ground_enu = np.append(project(np.array([candidate.pixel]), pose, plane)[0], 0.0)
         ground_enu[2] = plane[0][2] - (plane[1][0] * (ground_enu[0] - plane[0][0])
                                        + plane[1][1] * (ground_enu[1] - plane[0][1])) / plane[1][2]
         world = ENU_TO_NED @ ground_enu

@@ -7,13 +7,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from drone_agent.perception.drops import DropMinimum, DropTracker
-from drone_agent.perception.frames import Grid, InvalidFrame, bin_vectors, is_finite_time, validate_frame
+from drone_agent.perception.frames import Grid, InvalidFrame, bin_vectors, is_finite_time, sub_bins, validate_frame
 from drone_agent.perception.rde import RecursiveDensity
 
 
 @dataclass(frozen=True)
 class LandmarkCandidate:
-    """A landmark frame, its capture time, the bin that dropped (rect is x, y, w, h) and how low it went.
+    """A landmark frame, its capture time, the bin that dropped (rect is x, y, w, h), how low it went,
+    and the pixel (u, v) whose ground point is the landmark's position (see novelty_pixel).
 
     The frame is referenced, not copied: a source must hand over a fresh array for every frame.
     """
@@ -24,12 +25,7 @@ class LandmarkCandidate:
     bin: tuple[int, int]
     rect: tuple[int, int, int, int]
     density: float
-
-    @property
-    def centre(self) -> tuple[float, float]:
-        """Pixel centre (u, v) of the bin, where the landmark's ground point is."""
-        x, y, w, h = self.rect
-        return x + w / 2.0, y + h / 2.0
+    pixel: tuple[float, float]
 
     def bin_pixels(self) -> np.ndarray:
         """A view of the bin's pixels in the frame."""
@@ -82,5 +78,32 @@ class LandmarkDetector:
             row, col = divmod(m.bin_index, self.grid.cols)
             height, width = m.frame.shape[:2]
             rect = self.grid.bin_rect(row, col, height, width)
-            found.append(LandmarkCandidate(m.frame, m.t, m.frame_index, (row, col), rect, m.density))
+            pixel = novelty_pixel(m.frame, self.grid, row, col, self._density.mu[m.bin_index])
+            found.append(LandmarkCandidate(m.frame, m.t, m.frame_index, (row, col), rect, m.density, pixel))
         return found
+
+
+def novelty_pixel(frame: np.ndarray, grid: Grid, row: int, col: int, mean: np.ndarray) -> tuple[float, float]:
+    """Where in bin (row, col) the novelty lies: its sub-bins' centres weighted by the squared distance of
+    each sub-bin's colour from the bin's running mean `mean` (RDE's mu); the bin's centre if none strays.
+
+    The paper keeps the whole frame; DESIGN.md places a landmark under its bin's centre. But what made
+    the drop (a roof, a pond) may sit anywhere in a bin, and two drones' bins frame it differently. In
+    six 50-drone swarm-sim runs each way, the matched landmarks' true ground points were a median 4.1-4.2 m
+    apart at the bin centre and 3.5-3.6 m here (32% and 40% within 3 m), and the fused map 1.46-2.23 m
+    RMS from the truth against 0.97-1.55 m; offline (tools/eval_sim_merge.py, every frame of 10, 25 and
+    50 drones) 1.02/1.15/1.61 m against 0.79/0.89/1.11 m. In one 10-drone run each, weights squared once
+    more cut the gap to 3.0 m but put the worst frame 1.3 degrees off (0.6 here), and the most changed
+    sub-bin alone put one 6.2 m off (1.5 here). On the real survey (tests/test_real_merge.py, 7x7 bins)
+    pairs of one place among those correlated over 0.6 rose from 281 to 354, and the merge came out
+    1.2 degrees and 8.5 m off against 1.1 and 6.3 (one pair, one RANSAC).
+    """
+    means, centres = sub_bins(frame, grid, row, col)
+    deviation = means - mean.reshape(-1, 3)
+    weights = np.einsum("ij,ij->i", deviation, deviation)
+    total = float(weights.sum())
+    if not total > 0:
+        x, y, w, h = grid.bin_rect(row, col, *frame.shape[:2])
+        return x + w / 2.0, y + h / 2.0
+    u, v = weights @ centres / total
+    return float(u), float(v)

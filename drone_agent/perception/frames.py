@@ -84,12 +84,16 @@ class _Layout:
     inverse_areas: np.ndarray
 
 
+def _edges(height: int, width: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-bin boundaries (rows, columns): each side cut into near-equal integer spans, bins on whole sub-bins."""
+    n_rows, n_cols = grid.rows * grid.sub_rows, grid.cols * grid.sub_cols
+    return (np.arange(n_rows + 1) * height) // n_rows, (np.arange(n_cols + 1) * width) // n_cols
+
+
 @functools.lru_cache(maxsize=16)
 def _layout(height: int, width: int, grid: Grid) -> _Layout:
-    """Sub-bin boundaries cut each side into near-equal integer spans; computed once per frame size."""
-    n_rows, n_cols = grid.rows * grid.sub_rows, grid.cols * grid.sub_cols
-    ys = (np.arange(n_rows + 1) * height) // n_rows
-    xs = (np.arange(n_cols + 1) * width) // n_cols
+    """Where the sub-bins lie, computed once per frame size."""
+    ys, xs = _edges(height, width, grid)
     areas = np.diff(ys)[:, None, None] * np.diff(xs)[None, :, None] * 255.0
     return _Layout(tuple((int(a), int(b)) for a, b in zip(ys[:-1], ys[1:])), xs[:-1], 1.0 / areas)
 
@@ -110,6 +114,19 @@ def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     blocks = means.reshape(grid.rows, grid.sub_rows, grid.cols, grid.sub_cols, 3).transpose(0, 2, 1, 3, 4)
     vectors: np.ndarray = blocks.reshape(grid.n_bins, grid.vector_length)
     return vectors
+
+
+def sub_bins(frame: np.ndarray, grid: Grid, row: int, col: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bin (row, col)'s sub-bin means as bin_vectors has them, (sub_rows * sub_cols, 3) in [0, 1], and
+    each sub-bin's pixel centre (u, v), both in the vector's row-major order."""
+    ys, xs = _edges(*frame.shape[:2], grid)
+    y = ys[row * grid.sub_rows:(row + 1) * grid.sub_rows + 1]
+    x = xs[col * grid.sub_cols:(col + 1) * grid.sub_cols + 1]
+    block = frame[y[0]:y[-1], x[0]:x[-1]]
+    sums = np.add.reduceat(np.add.reduceat(block, y[:-1] - y[0], axis=0, dtype=np.int64), x[:-1] - x[0], axis=1)
+    means = sums / (np.diff(y)[:, None, None] * np.diff(x)[None, :, None] * 255.0)
+    u, v = np.meshgrid((x[:-1] + x[1:]) / 2.0, (y[:-1] + y[1:]) / 2.0)
+    return means.reshape(-1, 3), np.column_stack([u.ravel(), v.ravel()])
 
 
 def is_finite_time(t: object) -> bool:

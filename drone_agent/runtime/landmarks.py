@@ -38,7 +38,7 @@ class Observation:
     histogram: np.ndarray
     density: float
     frame: np.ndarray
-    pixel: tuple[float, float]  # the bin centre whose ground point `position` is
+    pixel: tuple[float, float]  # where in the frame the ground point `position` is
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
@@ -117,7 +117,7 @@ class LandmarkPipeline:
                     histogram=histogram,
                     density=float(min(1.0, max(0.0, candidate.density))),
                     frame=candidate.frame,
-                    pixel=candidate.centre,
+                    pixel=candidate.pixel,
                 )
             )
         return kept
@@ -128,4 +128,4 @@ class LandmarkPipeline:
         if self.camera is None:
             height, width = candidate.frame.shape[:2]
             self.camera = intrinsics_from_fov(width, height, self.hfov_deg)
-        return ground_point(pose, candidate.centre, self.camera)
+        return ground_point(pose, candidate.pixel, self.camera)

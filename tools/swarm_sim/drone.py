@@ -72,7 +72,7 @@ def agent_config(run: RunFile, name: str) -> AgentConfig:
 
 
 class TruthLog:
-    """Appends, for each own landmark, the world point the drone's camera really saw at its bin centre."""
+    """Appends, for each own landmark, the world point the drone's camera really saw at its pixel."""
 
     def __init__(self, plan: DronePlan, camera: Camera, hardware: Hardware, out: IO[str]) -> None:
         self.plan, self.camera, self.hardware, self.out = plan, camera, hardware, out
