@@ -14,7 +14,8 @@ from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, project_ground
 from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
 from tools.swarm_sim.routes import assign_routes
-from tools.swarm_sim.truth import (Frame2D, RunTruth, frame_errors, frame_to_world, landmark_rms,
+from tools.swarm_sim.truth import (Frame2D, RunTruth, fitted_frame_errors, frame_errors, frame_to_world,
+                                   landmark_rms,
                                    match_precision, overlapping_pairs, rigid_fit_2d, transform_precision)
 from tools.swarm_sim.world import generate_world, world_info_for
 
@@ -46,6 +47,22 @@ def test_frame_errors_are_zero_for_the_truth_and_the_known_offset_when_perturbed
     errors = frame_errors(TRUTH, "a", perturbed)
     assert errors["b"].yaw_deg == pytest.approx(2.0) and errors["b"].translation_m == pytest.approx(5.0)
     assert errors["c"].yaw_deg == pytest.approx(0.0, abs=1e-9)
+
+
+def test_fitted_frame_errors_place_every_frame_by_the_consensus_fit_not_by_its_origin() -> None:
+    to_world = frame_to_world(TRUTH.starts["a"])  # the exact consensus -> world fit
+    perfect = {o: TRUTH.true_transform(o, "a") for o in "abc"}
+    for error in fitted_frame_errors(TRUTH, to_world, perfect).values():
+        assert error.yaw_deg == pytest.approx(0.0, abs=1e-9) and error.translation_m == pytest.approx(0.0, abs=1e-9)
+    # the fit 1 deg and (3, 4) m off moves every frame, the consensus origin's too, by as much at its origin
+    nudge = Frame2D(math.radians(1.0), 3.0, 4.0)
+    errors = fitted_frame_errors(TRUTH, nudge.compose(to_world), perfect)
+    for origin in "abc":
+        start = TRUTH.starts[origin]
+        moved = nudge.apply(np.array([start.north_m, start.east_m]))
+        assert errors[origin].yaw_deg == pytest.approx(1.0)
+        assert errors[origin].translation_m == pytest.approx(float(np.hypot(*(moved - [start.north_m, start.east_m]))))
+    assert errors["a"].translation_m > 5.0  # 1 deg about the world's origin adds to the shift at a's start
 
 
 def test_landmark_rms_recovers_zero_for_perfect_and_the_radial_error_when_perturbed() -> None:

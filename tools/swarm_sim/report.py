@@ -15,7 +15,7 @@ from protocol.keys import KeyKind
 from tools.swarm_sim.fleet import DronePlan, fleet_truth
 from tools.swarm_sim.records import OwnRecords
 from tools.swarm_sim.report_png import MapLayers, write_map_png
-from tools.swarm_sim.truth import Frame2D, frame_errors, landmark_rms
+from tools.swarm_sim.truth import Frame2D, fitted_frame_errors, frame_errors, landmark_rms
 from tools.swarm_sim.world import open_world
 
 GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.BATCH, KeyKind.DIGEST, KeyKind.SYNC)
@@ -76,6 +76,7 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
     fit = landmark_rms(np.array(fused), np.array(true_points)) if len(fused) >= 2 else None
     yaw = [e.yaw_deg for o, e in errors.items() if o != consensus]
     shift = [e.translation_m for o, e in errors.items() if o != consensus]
+    fitted = fitted_frame_errors(truth, fit.consensus_to_world, estimated) if fit else {}
     return {
         "consensus_origin": consensus,
         "aligned_origins": len(snapshot.frames),
@@ -84,6 +85,9 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
         "max_yaw_error_deg": max(yaw, default=0.0),
         "max_translation_error_m": max(shift, default=0.0),
         "wrong_frames": sum(1 for o, e in errors.items() if e.yaw_deg > 5 or e.translation_m > 10),
+        "frame_errors_fitted": {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in fitted.items()},
+        "max_yaw_error_fitted_deg": max((e.yaw_deg for e in fitted.values()), default=None),
+        "max_translation_error_fitted_m": max((e.translation_m for e in fitted.values()), default=None),
         "fused_landmarks": len(snapshot.landmarks),
         "fused_rms_m": fit.rms_m if fit else None,
         "cross_drone_matches": matches,
@@ -183,6 +187,8 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("aligned origins", f"{acc.get('aligned_origins', 0)}/{acc.get('origins', '-')}"),
         ("max yaw error", f"{fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
         ("max frame translation error", f"{fmt(acc.get('max_translation_error_m'), '.2f')} m"),
+        ("worst frame after the landmark fit", f"{fmt(acc.get('max_yaw_error_fitted_deg'))} deg, "
+                                               f"{fmt(acc.get('max_translation_error_fitted_m'))} m"),
         ("fused landmark RMS", f"{fmt(acc.get('fused_rms_m'))} m"),
         ("cross-drone match precision", fmt(acc.get("cross_drone_match_precision"), ".2%")),
         ("convergence after last landmark", f"{fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),

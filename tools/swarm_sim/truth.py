@@ -91,6 +91,22 @@ def frame_errors(truth: RunTruth, consensus: str, estimated: Mapping[str, Frame2
     return errors
 
 
+def fitted_frame_errors(truth: RunTruth, consensus_to_world: Frame2D, estimated: Mapping[str, Frame2D]
+                        ) -> dict[str, FrameError]:
+    """For each origin, |yaw| and |translation| error of its estimated frame placed in the world by the
+    consensus frame's best rigid fit (the fit that scores the landmarks), against its true start frame.
+
+    frame_errors measures from the consensus origin, which is exact by definition, so a frame's error
+    there includes every error of the chain to it; here no origin is the reference, as trajectories are
+    scored (absolute trajectory error) after one alignment of the whole estimate to the truth."""
+    errors = {}
+    for origin, estimate in sorted(estimated.items()):
+        placed, true = consensus_to_world.compose(estimate), frame_to_world(truth.starts[origin])
+        errors[origin] = FrameError(abs(math.degrees(wrap_angle(placed.yaw_rad - true.yaw_rad))),
+                                    math.hypot(placed.tx - true.tx, placed.ty - true.ty))
+    return errors
+
+
 def _paired_points(source: np.ndarray, target: np.ndarray, minimum: int) -> tuple[np.ndarray, np.ndarray]:
     src = np.asarray(source, dtype=np.float64)
     dst = np.asarray(target, dtype=np.float64)
