@@ -27,8 +27,11 @@ GAUSS_NEWTON_ROUNDS = 20
 # runs of 5, 5, 10 and 25 drones, the worst frame's yaw error against plain least squares: 1.07/1.05/
 # 1.02/1.01 -> 0.74/0.75/0.90/0.92 deg; over seven 50-drone runs, frames off by over 5 deg or 10 m
 # 31 -> 27 and the median yaw error lower in six (the worst frame's moved either way). 4 m and 2 m
-# did about as well; 3 m is the middle.
-ROBUST_SCALE_M = 3.0
+# did about as well then. Since landmarks lie at the novelty in their bins (perception/detector.py),
+# two of one place sit closer, and 2 m beats 3 m offline (tools/eval_sim_merge.py, 120 s at 3 fps,
+# seeds 1-3): the worst frame's translation lower in 10 of 11 fleets of 5-50 drones (50 drones: 5.54/
+# 3.39/3.03 -> 4.66/2.85/2.82 m), its yaw in 8 (50 drones: 1.05/0.89/0.69 -> 0.97/0.82/0.70 deg).
+ROBUST_SCALE_M = 2.0
 # Where plain least squares leave a pair over GROSS_FACTOR tolerances off, they may have spread a
 # wrong pair's pull over right ones: in one 50-drone run a pair 565 m off came out with a smaller RMS
 # than three right pairs it had dragged along, and those were dropped in its place. A robust fit then
