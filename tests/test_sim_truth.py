@@ -15,8 +15,8 @@ from tools.swarm_sim.render import Camera, project_ground
 from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
 from tools.swarm_sim.routes import assign_routes
 from tools.swarm_sim.truth import (Frame2D, RunTruth, fitted_frame_errors, frame_errors, frame_to_world,
-                                   landmark_rms,
-                                   match_precision, overlapping_pairs, rigid_fit_2d, transform_precision)
+                                   landmark_rms, match_precision, overlapping_pairs, rigid_fit_2d,
+                                   transform_precision)
 from tools.swarm_sim.world import generate_world, world_info_for
 
 TRUTH = RunTruth({
