@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drone_agent.perception.drops import DropMinimum, DropTracker
-from drone_agent.perception.frames import Grid, InvalidFrame, bin_vectors, is_finite_time, sub_bins, validate_frame
+from drone_agent.perception.frames import (Grid, InvalidFrame, bin_vectors, is_finite_time, sub_bin_centres,
+                                           validate_frame)
 from drone_agent.perception.rde import RecursiveDensity
 
 
@@ -64,8 +65,10 @@ class LandmarkDetector:
             self.rejected[error.reason] += 1
             raise
         self._shape, self._last_t = frame.shape, float(t)
-        state = self._density.update(bin_vectors(frame, self.grid))
-        return self._candidates(self._drops.update(state.density, state.mean, state.std, frame, float(t)))
+        vectors = bin_vectors(frame, self.grid)
+        state = self._density.update(vectors)
+        # The tracker holds each minimum's frame with its bin vectors, which place the landmark in its bin.
+        return self._candidates(self._drops.update(state.density, state.mean, state.std, (frame, vectors), float(t)))
 
     def finish(self) -> list[LandmarkCandidate]:
         """End of stream: the landmarks of drops still open."""
@@ -75,17 +78,21 @@ class LandmarkDetector:
         """Drop minima as candidates with their bin's (row, col) and pixel rectangle."""
         found = []
         for m in minima:
+            frame, vectors = m.frame
             row, col = divmod(m.bin_index, self.grid.cols)
-            height, width = m.frame.shape[:2]
+            height, width = frame.shape[:2]
             rect = self.grid.bin_rect(row, col, height, width)
-            pixel = novelty_pixel(m.frame, self.grid, row, col, self._density.mu[m.bin_index])
-            found.append(LandmarkCandidate(m.frame, m.t, m.frame_index, (row, col), rect, m.density, pixel))
+            pixel = novelty_pixel(sub_bin_centres(height, width, self.grid, row, col), rect,
+                                  vectors[m.bin_index], self._density.mu[m.bin_index])
+            found.append(LandmarkCandidate(frame, m.t, m.frame_index, (row, col), rect, m.density, pixel))
         return found
 
 
-def novelty_pixel(frame: np.ndarray, grid: Grid, row: int, col: int, mean: np.ndarray) -> tuple[float, float]:
-    """Where in bin (row, col) the novelty lies: its sub-bins' centres weighted by the squared distance of
-    each sub-bin's colour from the bin's running mean `mean` (RDE's mu); the bin's centre if none strays.
+def novelty_pixel(centres: np.ndarray, rect: tuple[int, int, int, int], vector: np.ndarray,
+                  mean: np.ndarray) -> tuple[float, float]:
+    """Where in a bin (rect x, y, w, h) the novelty lies: its sub-bins' `centres` weighted by the squared
+    distance of each sub-bin's colour in the bin's `vector` from the bin's running mean `mean` (RDE's mu);
+    the bin's centre if none strays.
 
     The paper keeps the whole frame; DESIGN.md places a landmark under its bin's centre. But what made
     the drop (a roof, a pond) may sit anywhere in a bin, and two drones' bins frame it differently. In
@@ -98,12 +105,11 @@ def novelty_pixel(frame: np.ndarray, grid: Grid, row: int, col: int, mean: np.nd
     pairs of one place among those correlated over 0.6 rose from 281 to 354, and the merge came out
     1.2 degrees and 8.5 m off against 1.1 and 6.3 (one pair, one RANSAC).
     """
-    means, centres = sub_bins(frame, grid, row, col)
-    deviation = means - mean.reshape(-1, 3)
+    deviation = (vector - mean).reshape(-1, 3)
     weights = np.einsum("ij,ij->i", deviation, deviation)
     total = float(weights.sum())
     if not total > 0:
-        x, y, w, h = grid.bin_rect(row, col, *frame.shape[:2])
+        x, y, w, h = rect
         return x + w / 2.0, y + h / 2.0
     u, v = weights @ centres / total
     return float(u), float(v)

@@ -116,17 +116,14 @@ def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     return vectors
 
 
-def sub_bins(frame: np.ndarray, grid: Grid, row: int, col: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bin (row, col)'s sub-bin means as bin_vectors has them, (sub_rows * sub_cols, 3) in [0, 1], and
-    each sub-bin's pixel centre (u, v), both in the vector's row-major order."""
-    ys, xs = _edges(*frame.shape[:2], grid)
+def sub_bin_centres(height: int, width: int, grid: Grid, row: int, col: int) -> np.ndarray:
+    """The pixel centres (u, v) of bin (row, col)'s sub-bins, (sub_rows * sub_cols, 2), in the order of the
+    bin's vector (row-major, as bin_vectors lays it out)."""
+    ys, xs = _edges(height, width, grid)
     y = ys[row * grid.sub_rows:(row + 1) * grid.sub_rows + 1]
     x = xs[col * grid.sub_cols:(col + 1) * grid.sub_cols + 1]
-    block = frame[y[0]:y[-1], x[0]:x[-1]]
-    sums = np.add.reduceat(np.add.reduceat(block, y[:-1] - y[0], axis=0, dtype=np.int64), x[:-1] - x[0], axis=1)
-    means = sums / (np.diff(y)[:, None, None] * np.diff(x)[None, :, None] * 255.0)
     u, v = np.meshgrid((x[:-1] + x[1:]) / 2.0, (y[:-1] + y[1:]) / 2.0)
-    return means.reshape(-1, 3), np.column_stack([u.ravel(), v.ravel()])
+    return np.column_stack([u.ravel(), v.ravel()])
 
 
 def is_finite_time(t: object) -> bool:
