@@ -15,7 +15,7 @@ from protocol.keys import KeyKind
 from tools.swarm_sim.fleet import DronePlan, fleet_truth
 from tools.swarm_sim.records import OwnRecords
 from tools.swarm_sim.report_png import MapLayers, write_map_png
-from tools.swarm_sim.truth import Frame2D, fitted_frame_errors, frame_errors, landmark_rms
+from tools.swarm_sim.truth import Frame2D, FrameError, fitted_frame_errors, frame_errors, landmark_rms
 from tools.swarm_sim.world import open_world
 
 GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.BATCH, KeyKind.DIGEST, KeyKind.SYNC)
@@ -81,11 +81,11 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
         "consensus_origin": consensus,
         "aligned_origins": len(snapshot.frames),
         "origins": len(plans),
-        "frame_errors": {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in errors.items()},
+        "frame_errors": _error_rows(errors),
         "max_yaw_error_deg": max(yaw, default=0.0),
         "max_translation_error_m": max(shift, default=0.0),
         "wrong_frames": sum(1 for o, e in errors.items() if e.yaw_deg > 5 or e.translation_m > 10),
-        "frame_errors_fitted": {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in fitted.items()},
+        "frame_errors_fitted": _error_rows(fitted),
         "max_yaw_error_fitted_deg": max((e.yaw_deg for e in fitted.values()), default=None),
         "max_translation_error_fitted_m": max((e.translation_m for e in fitted.values()), default=None),
         "fused_landmarks": len(snapshot.landmarks),
@@ -95,6 +95,10 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
         "consensus_to_world": None if fit is None else [fit.consensus_to_world.yaw_rad,
                                                         fit.consensus_to_world.tx, fit.consensus_to_world.ty],
     }
+
+
+def _error_rows(errors: Mapping[str, FrameError]) -> dict[str, dict[str, float]]:
+    return {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in errors.items()}
 
 
 def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],

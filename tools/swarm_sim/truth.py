@@ -83,12 +83,8 @@ class FrameError:
 
 def frame_errors(truth: RunTruth, consensus: str, estimated: Mapping[str, Frame2D]) -> dict[str, FrameError]:
     """For each origin, |yaw| and |translation| error of its estimated (origin -> consensus) transform."""
-    errors = {}
-    for origin, estimate in sorted(estimated.items()):
-        true = truth.true_transform(origin, consensus)
-        errors[origin] = FrameError(abs(math.degrees(wrap_angle(estimate.yaw_rad - true.yaw_rad))),
-                                    math.hypot(estimate.tx - true.tx, estimate.ty - true.ty))
-    return errors
+    return {origin: _frame_error(estimate, truth.true_transform(origin, consensus))
+            for origin, estimate in sorted(estimated.items())}
 
 
 def fitted_frame_errors(truth: RunTruth, consensus_to_world: Frame2D, estimated: Mapping[str, Frame2D]
@@ -99,12 +95,13 @@ def fitted_frame_errors(truth: RunTruth, consensus_to_world: Frame2D, estimated:
     frame_errors measures from the consensus origin, which is exact by definition, so a frame's error
     there includes every error of the chain to it; here no origin is the reference, as trajectories are
     scored (absolute trajectory error) after one alignment of the whole estimate to the truth."""
-    errors = {}
-    for origin, estimate in sorted(estimated.items()):
-        placed, true = consensus_to_world.compose(estimate), frame_to_world(truth.starts[origin])
-        errors[origin] = FrameError(abs(math.degrees(wrap_angle(placed.yaw_rad - true.yaw_rad))),
-                                    math.hypot(placed.tx - true.tx, placed.ty - true.ty))
-    return errors
+    return {origin: _frame_error(consensus_to_world.compose(estimate), frame_to_world(truth.starts[origin]))
+            for origin, estimate in sorted(estimated.items())}
+
+
+def _frame_error(estimate: Frame2D, true: Frame2D) -> FrameError:
+    return FrameError(abs(math.degrees(wrap_angle(estimate.yaw_rad - true.yaw_rad))),
+                      math.hypot(estimate.tx - true.tx, estimate.ty - true.ty))
 
 
 def _paired_points(source: np.ndarray, target: np.ndarray, minimum: int) -> tuple[np.ndarray, np.ndarray]:
