@@ -3,9 +3,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import random
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -393,3 +396,16 @@ def test_a_log_cut_inside_a_new_message_type_still_replays(tmp_path: Path) -> No
     with pytest.raises(AttributeError):  # the reason open_connection avoids mavmmaplog
         mavutil.mavlink_connection(str(log))
     assert [m.get_type() for m in iter_messages(str(log))] == ["ATTITUDE"]
+
+
+def test_the_mavlink_1_all_dialect_is_not_loaded_yet_mavlink_1_frames_still_parse() -> None:
+    """mavutil's PyInstaller import of the v1 'all' dialect is refused; MAVLink 1 frames parse with v2's."""
+    code = ("import sys; from drone_agent.runtime import mavlink_source as m; "
+            "from pymavlink.dialects.v10 import ardupilotmega as v1; "
+            "frame = v1.MAVLink(None, srcSystem=1).heartbeat_encode(2, 3, 4, 5, 6).pack(v1.MAVLink(None)); "
+            "parser = m.mavutil.mavlink.MAVLink(None); parser.robust_parsing = True; "
+            "msgs = parser.parse_buffer(frame); "
+            "print(sys.modules.get('pymavlink.dialects.v10.all'), frame[0], msgs[0].get_type(), msgs[0].custom_mode)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=dict(os.environ, MAVLINK20="1")).stdout.split()
+    assert out == ["None", str(0xFE), "HEARTBEAT", "5"]

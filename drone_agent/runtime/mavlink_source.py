@@ -15,6 +15,7 @@ import os
 import select
 import socket
 import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -24,6 +25,10 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
+# mavutil imports the MAVLink 1 "all" dialect only so that PyInstaller bundles it, and carries on
+# without it; with MAVLINK20 set it never parses with it. None in sys.modules makes that import fail:
+# 3.6 MB less per agent.
+sys.modules.setdefault("pymavlink.dialects.v10.all", None)  # type: ignore[assignment]
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported earlier without MAVLINK20
