@@ -315,3 +315,20 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
 
     during, after, prompt = asyncio.run(scenario())
     assert (during, after, prompt) == (1, 2, 1)
+
+
+def test_a_batch_of_megabytes_crosses_to_the_worker_whole() -> None:
+    rng = np.random.default_rng(5)
+    rows = [("o0", seq, (float(x), float(y), 0.0), 0.5, "hsv888", rng.integers(0, 256, 512, dtype=np.uint8).tobytes())
+            for seq, (x, y) in enumerate(rng.uniform(-500.0, 500.0, (6000, 2)))]
+
+    async def scenario() -> MapResult:
+        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        try:
+            return await asyncio.wait_for(worker.build(rows, []), BOUND_S)
+        finally:
+            await worker.close()
+
+    result = asyncio.run(scenario())
+    assert 6000 * 512 > 2 * PIPE_BYTES  # more than the pipe holds, sent in many slices
+    assert result.landmarks == 6000 and result.snapshot is not None

@@ -48,6 +48,7 @@ FRAME_HEADER = struct.Struct(">Q")
 # cores, each 64 KiB waiting for both processes to be scheduled again. 1 MiB is Linux's default cap
 # for an unprivileged process (/proc/sys/fs/pipe-max-size).
 PIPE_BYTES = 1 << 20
+WRITE_SLICE_BYTES = 1 << 18
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
 # A descriptor as the worker needs it: (origin, seq, position, sigma, scheme, histogram). Plain tuples
@@ -233,10 +234,11 @@ class MapBuilding:
 
 # --- framing: both ends -------------------------------------------------------------------------
 
-def frame(obj: object) -> bytes:
-    """One message on the pipe: its pickle, after its length."""
+def frame(obj: object) -> tuple[bytes, bytes]:
+    """One message on the pipe: its length, then its pickle. Apart: joined, a batch of megabytes
+    would be copied once more."""
     body = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    return FRAME_HEADER.pack(len(body)) + body
+    return FRAME_HEADER.pack(len(body)), body
 
 
 def read_frame(stream: BinaryIO) -> object | None:
@@ -266,7 +268,7 @@ def serve(requests: BinaryIO, replies: BinaryIO) -> None:
     building = MapBuilding(setup)
     while (request := read_frame(requests)) is not None:
         rows, hints = request  # type: ignore[misc]
-        replies.write(frame(building.build(rows, hints)))
+        replies.writelines(frame(building.build(rows, hints)))
         replies.flush()
 
 
@@ -351,13 +353,24 @@ class MapWorker:
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
         assert self._process.stdin is not None
         widen_pipe(self._process.stdin.transport.get_extra_info("pipe"))
-        self._process.stdin.write(frame(self.setup))
+        await self._send(self.setup)
+
+    async def _send(self, obj: object) -> None:
+        """One message to the worker, its pickle in slices: the pipe's transport copies what the pipe
+        cannot take at once, and the first batch after a flight is megabytes."""
+        assert self._process is not None and self._process.stdin is not None
+        stdin = self._process.stdin
+        header, body = frame(obj)
+        stdin.write(header)
+        view = memoryview(body)
+        for start in range(0, len(view), WRITE_SLICE_BYTES):
+            stdin.write(view[start:start + WRITE_SLICE_BYTES])
+            await stdin.drain()
 
     async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
         process = self._process
         assert process is not None and process.stdin is not None and process.stdout is not None
-        process.stdin.write(frame((rows, hints)))
-        await process.stdin.drain()
+        await self._send((rows, hints))
         (size,) = FRAME_HEADER.unpack(await process.stdout.readexactly(FRAME_HEADER.size))
         result = pickle.loads(await process.stdout.readexactly(size))
         assert isinstance(result, MapResult)
