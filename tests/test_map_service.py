@@ -13,10 +13,10 @@ import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.runtime.map_service import MapResult, MapService
+from drone_agent.runtime.map_service import MapResult, MapService, landmark_row, seal_snapshot, snapshot_message
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import (PIPE_BYTES, MapBuilding, MapWorker, Setup, landmark_row, to_map_landmark,
-                                           to_map_landmarks, widen_pipe, worth_publishing)
+from drone_agent.runtime.map_worker import (PIPE_BYTES, MapBuilding, MapWorker, Setup, to_map_landmark, to_map_landmarks,
+                                           widen_pipe, worth_publishing)
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -57,20 +57,23 @@ async def built_once(service: MapService, landmarks: list[models.LandmarkDescrip
     return stop, run, deadline
 
 
-def test_a_build_that_changes_nothing_serves_the_snapshot_already_sealed_but_a_new_sigma_reseals() -> None:
-    """A republished hint leaves the map as it was: the same sealed bytes, as a fresh worker would seal
-    them. A record again with another sigma is the same map (sigma is not in it) but another snapshot."""
+def test_a_build_that_changes_nothing_sends_no_snapshot_but_a_new_sigma_does() -> None:
+    """A republished hint leaves the map as it was: no new snapshot rows (the agent serves the ones it
+    sealed), and a fresh worker's are the same. A record again with another sigma is the same map
+    (sigma is not in it) but another snapshot. The rows seal into the map message they describe."""
     rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
     good = found_by("o0", strip_landmarks(), ("o0", "o1"))
-    building = MapBuilding(Setup("o2", SWARM, KEY, MappingParams()))
+    building = MapBuilding(Setup("o2", MappingParams(), models.MAX_HINT_MATCHES))
     first = building.build(rows, [PairHint("o0", 3, "o0", "o1", good)])
     again = building.build([], [PairHint("o0", 4, "o0", "o1", good)])
-    assert again.snapshot is first.snapshot and again.digest == first.digest
-    fresh = MapBuilding(Setup("o2", SWARM, KEY, MappingParams()))
-    assert fresh.build(rows, [PairHint("o0", 4, "o0", "o1", good)]).snapshot == again.snapshot
+    assert first.rows is not None and again.rows is None and again.digest == first.digest
+    fresh = MapBuilding(Setup("o2", MappingParams(), models.MAX_HINT_MATCHES))
+    assert fresh.build(rows, [PairHint("o0", 4, "o0", "o1", good)]).rows == first.rows
     origin, seq, position, sigma, scheme, histogram = next(row for row in rows if row[0] == "o2")  # its own
     with_new_sigma = building.build([(origin, seq, position, sigma + 1.0, scheme, histogram)], [])
-    assert with_new_sigma.digest == first.digest and with_new_sigma.snapshot != first.snapshot
+    assert with_new_sigma.digest == first.digest and with_new_sigma.rows not in (None, first.rows)
+    sealed = codec.decode(seal_snapshot("o2", SWARM, KEY, first.rows), KEY, swarm=SWARM, keyexpr=map_key(SWARM, "o2"))
+    assert sealed == snapshot_message("o2", first.rows) and len(sealed.landmarks) == first.fused
 
 
 def test_a_build_whose_findings_go_out_only_searches_and_the_map_is_assembled_once_they_come_back() -> None:
@@ -80,16 +83,16 @@ def test_a_build_whose_findings_go_out_only_searches_and_the_map_is_assembled_on
     landmarks = strip_landmarks()
     rows = [landmark_row(descriptor(lm)) for lm in landmarks]
     mine = [row for row in rows if row[0] in ("o0", "o2", "o3")]
-    building = MapBuilding(Setup("o0", SWARM, KEY, MappingParams()))
+    building = MapBuilding(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES))
     first = building.build(mine, [])
     found = building.build([row for row in rows if row[0] == "o1"], [])
     assert found.deferred and ("o0", "o1") in found.findings
-    assert (found.digest, found.snapshot, found.landmarks) == (first.digest, first.snapshot, first.landmarks)
+    assert (found.digest, found.landmarks, found.rows) == (first.digest, first.landmarks, None)
     own = [PairHint("o0", 500 + k, a, b, matches) for k, ((a, b), matches) in enumerate(sorted(found.findings.items()))]
     back = building.build([], own)
     assert not back.deferred and back.findings == {} and back.landmarks == len(rows)
     assert back.frames["o1"].root == back.frames["o0"].root  # placed through the hint that came back
-    at_once = MapBuilding(Setup("o0", SWARM, KEY, MappingParams()))
+    at_once = MapBuilding(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES))
     assert at_once.build(rows, own).digest == back.digest
 
 
@@ -222,7 +225,7 @@ def test_a_killed_map_worker_is_replaced_and_refilled_with_everything_sent() -> 
 def test_the_map_worker_ignores_signals_and_ends_when_its_agent_closes_it() -> None:
     async def scenario() -> tuple[int, int, int]:
         rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
-        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        worker = MapWorker(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES))
         first = await worker.build(rows, [])
         assert worker.pid is not None
         pid = worker.pid
@@ -254,7 +257,7 @@ def pipe_bytes(path: str) -> int:
 def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
     """A batch of MBs crosses in a few turns of both processes, not in one turn per 64 KiB."""
     async def scenario() -> dict[str, int]:
-        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        worker = MapWorker(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES))
         await worker.start()
         pid = worker.pid
         await worker.build([landmark_row(descriptor(lm)) for lm in strip_landmarks()], [])  # it has widened its side
@@ -323,7 +326,7 @@ def test_a_batch_of_megabytes_crosses_to_the_worker_whole() -> None:
             for seq, (x, y) in enumerate(rng.uniform(-500.0, 500.0, (6000, 2)))]
 
     async def scenario() -> MapResult:
-        worker = MapWorker(Setup("o0", SWARM, KEY, MappingParams()))
+        worker = MapWorker(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES))
         try:
             return await asyncio.wait_for(worker.build(rows, []), BOUND_S)
         finally:
@@ -331,4 +334,28 @@ def test_a_batch_of_megabytes_crosses_to_the_worker_whole() -> None:
 
     result = asyncio.run(scenario())
     assert 6000 * 512 > 2 * PIPE_BYTES  # more than the pipe holds, sent in many slices
-    assert result.landmarks == 6000 and result.snapshot is not None
+    assert result.landmarks == 6000 and result.rows is not None
+
+
+def test_the_service_seals_a_new_snapshot_and_serves_the_sealed_one_while_the_map_is_unchanged() -> None:
+    async def scenario() -> list[MapResult]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        good = found_by("o0", strip_landmarks(), ("o0", "o1"))
+        results: list[MapResult] = []
+        service = MapService("o2", SWARM, MappingParams(), 0.01, 1.0, results.append, hint_quiet_s=0.05)
+        service.add_hint(models.PairHint(origin="o0", seq=100, a="o0", b="o1", matches=good))
+        stop, run, deadline = await built_once(service, landmarks, results)
+        service.add_hint(models.PairHint(origin="o0", seq=101, a="o0", b="o1", matches=good))  # the same claim
+        loop = asyncio.get_running_loop()
+        while len(results) < 2 and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        stop.set()
+        await run
+        return results
+
+    first, again = asyncio.run(scenario())
+    assert first.rows is None and again.rows is None  # the agent keeps the sealed bytes, not the rows
+    assert first.snapshot is not None and again.snapshot is first.snapshot and again.digest == first.digest
+    sealed = codec.decode(first.snapshot, KEY, swarm=SWARM, keyexpr=map_key(SWARM, "o2"))
+    assert isinstance(sealed, models.GlobalMap) and sealed.map_hash == first.digest
+    assert len(sealed.landmarks) == first.fused and set(sealed.frames) == set(first.aligned)

@@ -31,9 +31,9 @@ from drone_agent.mapping.candidate_cache import CandidateCache  # noqa: E402
 from drone_agent.mapping.global_map import GlobalMapBuilder, OriginSet  # noqa: E402
 from drone_agent.mapping.hints import PairHint  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
-from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
+from drone_agent.runtime.map_service import landmark_row, mapping_params, to_map_hint  # noqa: E402
 from drone_agent.runtime.map_worker import (  # noqa: E402
-    MAP_SCHEME, LandmarkRow, MapBuilding, Setup, landmark_row, to_map_landmarks)
+    MAP_SCHEME, LandmarkRow, MapBuilding, Setup, to_map_landmarks)
 from protocol import models  # noqa: E402
 from tools.eval_run_merge import held_messages  # noqa: E402
 
@@ -44,7 +44,7 @@ def held_rows(run_dir: Path, agent: str) -> tuple[Setup, list[tuple[float, Landm
     landmarks = sorted(((r.captured_at, landmark_row(r)) for r in records if isinstance(r, models.LandmarkDescriptor)),
                        key=lambda item: item[0])
     hints = [r for r in records if isinstance(r, models.PairHint)]
-    return Setup(agent, swarm, key, mapping_params(MappingSection())), landmarks, hints
+    return Setup(agent, mapping_params(MappingSection()), models.MAX_HINT_MATCHES), landmarks, hints
 
 
 def best_cpu(repeats: int, replay: Callable[[], int]) -> tuple[float, int]:

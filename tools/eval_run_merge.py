@@ -25,8 +25,8 @@ from pathlib import Path  # noqa: E402
 from drone_agent.mapping import GlobalMapBuilder, MapLandmark  # noqa: E402
 from drone_agent.mapping.hints import PairHint  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
-from drone_agent.runtime.map_service import mapping_params, to_map_hint  # noqa: E402
-from drone_agent.runtime.map_worker import landmark_row, snapshot, to_map_landmark  # noqa: E402
+from drone_agent.runtime.map_service import landmark_row, mapping_params, snapshot_message, to_map_hint  # noqa: E402
+from drone_agent.runtime.map_worker import snapshot, to_map_landmark  # noqa: E402
 from drone_agent.runtime.state import StateStore  # noqa: E402
 from protocol import codec, models  # noqa: E402
 from protocol.auth import load_swarm_key  # noqa: E402
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         builder = GlobalMapBuilder(params, searcher=args.agent)
         builder.add(landmarks)
         builder.add_hints(hints)
-        score = accuracy(plans, snapshot(args.agent, builder.build(), sigmas, False).model(args.agent), truths)
+        score = accuracy(plans, snapshot_message(args.agent, snapshot(args.agent, builder.build(), sigmas, False)), truths)
         print(f"  max_false_alarms {value:g}: aligned {score['aligned_origins']}/{score['origins']}, "
               f"max yaw {score['max_yaw_error_deg']:.2f} deg, max translation {score['max_translation_error_m']:.1f} m, "
               f"wrong frames {score['wrong_frames']}, fused RMS {score['fused_rms_m']:.2f} m")

@@ -2,7 +2,7 @@
 
 Rebuilds run in the agent's map worker process (runtime/map_worker.py), at most one at a time, and
 coalesce: everything that arrived during a build goes into the next one. The loop only ever sees
-finished, immutable results.
+finished, immutable results, and seals each new snapshot the worker returns (the worker holds no key).
 
 The agent searches only the pairs its own origin is in; what it finds goes out as pair hints
 (`on_hint`), and every edge of its map comes from verified hints, its own among them.
@@ -13,16 +13,18 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 from drone_agent.mapping import MappingParams, Model
 from drone_agent.mapping.hints import PairHint
 from drone_agent.runtime.map_worker import (MAP_SCHEME, LandmarkRow, MapResult, MapWorker, Matches, Pair, Setup,
-                                             landmark_row)
-from protocol import models
+                                             Snapshot)
+from protocol import codec, models
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAP_SCHEME", "MapResult", "MapService", "mapping_params", "to_map_hint"]
+__all__ = ["MAP_SCHEME", "MapResult", "MapService", "landmark_row", "mapping_params", "seal_snapshot",
+           "snapshot_message", "to_map_hint"]
 
 # The a-contrario bound per pair (expected chance fits as well supported), Bonferroni-corrected for
 # the pairs a searcher tests. At 1.0 one 50-drone run accepted a 7-inlier edge that chance explains
@@ -74,6 +76,32 @@ def to_map_hint(hint: models.PairHint) -> PairHint:
     return PairHint(hint.origin, hint.seq, hint.a, hint.b, hint.matches)
 
 
+def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
+    """The part of a descriptor the map uses, as the plain tuple the worker takes."""
+    return (descriptor.origin, descriptor.seq, descriptor.position, descriptor.sigma, descriptor.scheme,
+            descriptor.histogram)
+
+
+def _frame_poses(rows: Snapshot) -> dict[str, models.FramePose]:
+    return {origin: models.FramePose(x=x, y=y, z=z, yaw=yaw, rotation=rotation)  # type: ignore[arg-type]
+            for origin, (x, y, z, yaw, rotation) in rows.frames.items()}
+
+
+def seal_snapshot(agent: str, swarm: str, key: bytes, rows: Snapshot) -> bytes:
+    """The worker's snapshot rows encoded and signed for the wire; ValueError over the map cap."""
+    return codec.encode_map(agent, rows.consensus_origin, rows.map_hash, _frame_poses(rows), rows.landmarks, key,
+                            swarm=swarm)
+
+
+def snapshot_message(agent: str, rows: Snapshot) -> models.GlobalMap:
+    """The snapshot rows as the protocol's message (for tools and tests; the agent seals the rows)."""
+    fused = tuple(models.FusedLandmark(position=(x, y, z), sigma=sigma,
+                                       sources=tuple(models.LandmarkRef(origin=o, seq=q) for o, q in sources))
+                  for x, y, z, sigma, sources in rows.landmarks)
+    return models.GlobalMap(agent=agent, consensus_origin=rows.consensus_origin, map_hash=rows.map_hash,
+                            frames=_frame_poses(rows), landmarks=fused)
+
+
 class MapService:
     """Feeds the map worker in batches and keeps its latest result for the agent."""
 
@@ -102,6 +130,8 @@ class MapService:
         self._running = False
         self._on_result = on_result
         self._wanted = asyncio.Event()
+        self._sealed: bytes | None = None  # the latest snapshot as served
+        self._too_large_logged = False
 
     @property
     def busy(self) -> bool:
@@ -133,7 +163,7 @@ class MapService:
         crowded machine a build waits for the CPU, and pausing in proportion to that wait slowed
         50 agents' convergence to minutes.
         """
-        self.worker = MapWorker(Setup(self.agent, self.swarm, key, self.params))
+        self.worker = MapWorker(Setup(self.agent, self.params, models.MAX_HINT_MATCHES))
         try:
             await self.worker.start()  # before the flight, while the machine has CPU for its imports
             while not stop.is_set():
@@ -156,7 +186,7 @@ class MapService:
                     self._coming_back = set(result.findings) if self._on_hint is not None else set()
                     self._wanted.set()
                 else:
-                    self.latest = result
+                    self.latest = result = self._served(result, key)
                     self._on_result(result)
                 if self._on_hint is not None:
                     for pair, found in result.findings.items():
@@ -166,6 +196,18 @@ class MapService:
         finally:
             await self.worker.close()
             log.info("map: %d builds, %.1f CPU-s in the worker", self.builds, self.build_cpu_s)
+
+    def _served(self, result: MapResult, key: bytes) -> MapResult:
+        """The result with its snapshot sealed (a new one if it came with rows, else the one served)."""
+        if result.rows is not None:
+            try:
+                self._sealed = seal_snapshot(self.agent, self.swarm, key, result.rows)
+            except ValueError as error:  # over the map cap: the map is still built, only not served
+                self._sealed = None
+                if not self._too_large_logged:
+                    self._too_large_logged = True
+                    log.warning("map snapshot not served: %s", error)
+        return replace(result, rows=None, snapshot=self._sealed)
 
     async def _let_hints_settle(self, stop: asyncio.Event) -> None:
         """While only hints wait, until none came for hint_quiet_s or hint_wait_s is over (see HINT_QUIET_S);

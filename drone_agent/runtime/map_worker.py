@@ -8,7 +8,9 @@ multi-core drone it builds on another core.
 
 `python -m drone_agent.runtime.map_worker` reads requests on stdin and answers on stdout, each a
 pickle framed by its 8-byte length: first the setup, then one build per (landmarks, hints) batch.
-Only the agent that started it talks to it, through `MapWorker`.
+Only the agent that started it talks to it, through `MapWorker`. It speaks no protocol: it gets plain
+rows and returns plain rows, and the agent seals the snapshots (runtime/map_service.py). Without the
+pydantic models the worker starts 11 MB smaller (48 -> 37 MB RSS after its imports), and it holds no key.
 """
 from __future__ import annotations
 
@@ -33,8 +35,6 @@ from drone_agent.mapping.frame_graph import OriginFrame
 from drone_agent.mapping.hints import PairHint
 from drone_agent.mapping.landmark import HISTOGRAM_BINS, landmark_batch
 from drone_agent.runtime.logging_setup import configure_logging
-from protocol import codec, models
-from protocol.wire import FusedRow
 
 log = logging.getLogger(__name__)
 
@@ -54,16 +54,19 @@ Matches = tuple[tuple[int, int], ...]
 # A descriptor as the worker needs it: (origin, seq, position, sigma, scheme, histogram). Plain tuples
 # pickle in C; pydantic models took 16 s to unpickle 7000 fused landmarks.
 LandmarkRow = tuple[str, int, tuple[float, float, float], float, str, bytes]
+# A frame of the snapshot: x, y, z, yaw and the full rotation (row-major; None for the 4-DoF model).
+FrameRow = tuple[float, float, float, float, tuple[float, ...] | None]
+# A fused landmark: x, y, z, sigma and its sources' (origin, seq), as protocol.wire.FusedRow.
+FusedRow = tuple[float, float, float, float, tuple[tuple[str, int], ...]]
 
 
 @dataclass(frozen=True)
 class Setup:
-    """What the worker needs once: whose map it builds, how, and the key that seals its snapshots."""
+    """What the worker needs once: whose map it builds, how, and how many matches a hint may carry."""
 
     agent: str
-    swarm: str
-    key: bytes
     params: MappingParams
+    max_hint_matches: int
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,7 @@ class MapResult:
     consensus_origin: str
     aligned: tuple[str, ...]  # origins in the agent's own component (its snapshot's frames)
     fused: int  # fused landmarks in the snapshot
-    snapshot: bytes | None  # the snapshot encoded and signed for the wire; None if over the cap
+    rows: Snapshot | None  # the snapshot, when it differs from the last result's (None: the same)
     landmarks: int
     build_s: float
     build_cpu_s: float  # the worker's own CPU time: what the build really took from the machine
@@ -84,6 +87,7 @@ class MapResult:
     # The build only searched: its findings go out as hints and the map is the last one, assembled
     # again once they come back (until then, one assembled now would be rebuilt at once).
     deferred: bool = False
+    snapshot: bytes | None = None  # the snapshot sealed for the wire by MapService; None if over the cap
 
 
 def worth_publishing(previous: Matches | None, found: Matches) -> bool:
@@ -95,12 +99,6 @@ def worth_publishing(previous: Matches | None, found: Matches) -> bool:
     if len(found) < 2:
         return False
     return previous is None or len(found) >= max(len(previous) + 2, 1.25 * len(previous))
-
-
-def landmark_row(descriptor: models.LandmarkDescriptor) -> LandmarkRow:
-    """The part of a descriptor the map uses, as a plain tuple."""
-    return (descriptor.origin, descriptor.seq, descriptor.position, descriptor.sigma, descriptor.scheme,
-            descriptor.histogram)
 
 
 def to_map_landmark(row: LandmarkRow) -> MapLandmark | None:
@@ -124,16 +122,8 @@ class Snapshot:
 
     consensus_origin: str
     map_hash: str
-    frames: dict[str, models.FramePose]
+    frames: dict[str, FrameRow]
     landmarks: list[FusedRow]
-
-    def model(self, agent: str) -> models.GlobalMap:
-        """The snapshot as the protocol's message (for tools and tests: the worker seals the rows)."""
-        fused = tuple(models.FusedLandmark(position=(x, y, z), sigma=sigma,
-                                           sources=tuple(models.LandmarkRef(origin=o, seq=q) for o, q in sources))
-                      for x, y, z, sigma, sources in self.landmarks)
-        return models.GlobalMap(agent=agent, consensus_origin=self.consensus_origin, map_hash=self.map_hash,
-                                frames=self.frames, landmarks=fused)
 
 
 def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float], full_rotation: bool) -> Snapshot:
@@ -151,8 +141,7 @@ def snapshot(agent: str, built: GlobalMap, sigmas: dict[tuple[str, int], float],
         transform = frame.root_from_origin
         x, y, z = (float(v) for v in transform.translation)
         rotation = tuple(float(v) for v in transform.rotation.reshape(-1)) if full_rotation else None
-        frames[origin] = models.FramePose(x=x, y=y, z=z, yaw=math.remainder(transform.yaw, math.tau),
-                                          rotation=rotation)  # type: ignore[arg-type]
+        frames[origin] = (x, y, z, math.remainder(transform.yaw, math.tau), rotation)
     fused: list[FusedRow] = []
     for lm in built.landmarks:
         if lm.frame == root:
@@ -178,9 +167,8 @@ class MapBuilding:
         self._unsupported: set[str] = set()  # histogram schemes seen that the map cannot compare
         self._published: dict[Pair, Matches] = {}  # per own pair, the matches last sent (or held) as a hint
         self._last: MapResult | None = None  # the last build that assembled a map
-        self._too_large_logged = False
-        # The map last served and its snapshot: (map, consensus origin, aligned origins, fused count, sealed).
-        self._served: tuple[GlobalMap, str, tuple[str, ...], int, bytes | None] | None = None
+        # The map of the last snapshot: (map, consensus origin, aligned origins, fused count).
+        self._served: tuple[GlobalMap, str, tuple[str, ...], int] | None = None
 
     @property
     def builder(self) -> GlobalMapBuilder:
@@ -206,30 +194,21 @@ class MapBuilding:
         self._builder.add_hints(hints)
         self._published.update((hint.pair, hint.matches) for hint in hints if hint.publisher == self.setup.agent)
         self._builder.search()
-        news = {pair: found for pair, found in self._builder.findings(models.MAX_HINT_MATCHES).items()
+        news = {pair: found for pair, found in self._builder.findings(self.setup.max_hint_matches).items()
                 if worth_publishing(self._published.get(pair), found)}
         self._published.update(news)
         if news and self._last is not None and not sigma_changed and not self._always_assemble:
             return replace(self._last, build_s=time.perf_counter() - started,
                            build_cpu_s=time.process_time() - started_cpu, findings=news, deferred=True)
         built = self._builder.build()
+        rows = None  # the same map as last time (and no sigma changed): the snapshot already sent serves
         if self._served is None or self._served[0] is not built or sigma_changed:
-            wire = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
-            self._served = (built, wire.consensus_origin, tuple(wire.frames), len(wire.landmarks), self._seal(wire))
-        _, consensus, aligned, fused, sealed = self._served  # the same map as last time: its snapshot as sealed
-        self._last = MapResult(built.digest, built.frames, built.pairs, consensus, aligned, fused, sealed, self._held,
+            rows = snapshot(self.setup.agent, built, self._sigmas, self._full_rotation)
+            self._served = (built, rows.consensus_origin, tuple(rows.frames), len(rows.landmarks))
+        _, consensus, aligned, fused = self._served
+        self._last = MapResult(built.digest, built.frames, built.pairs, consensus, aligned, fused, None, self._held,
                                time.perf_counter() - started, time.process_time() - started_cpu, news)
-        return self._last
-
-    def _seal(self, wire: Snapshot) -> bytes | None:
-        try:
-            return codec.encode_map(self.setup.agent, wire.consensus_origin, wire.map_hash, wire.frames,
-                                    wire.landmarks, self.setup.key, swarm=self.setup.swarm)
-        except ValueError as error:  # over the map cap: the map is still built, only not served
-            if not self._too_large_logged:
-                self._too_large_logged = True
-                log.warning("map snapshot not served: %s", error)
-            return None
+        return replace(self._last, rows=rows)  # the rows cross once; the worker keeps no copy
 
 
 # --- framing: both ends -------------------------------------------------------------------------
