@@ -46,7 +46,6 @@ def test_bin_vectors_are_exact_sub_bin_means(grid: Grid, shape: tuple[int, int])
     assert np.allclose(bin_vectors(frame, grid), _direct_bin_vectors(frame, grid), atol=1e-12, rtol=0)
 
 
-@pytest.mark.parametrize("grid", GRIDS, ids=lambda g: f"{g.rows}x{g.cols}/{g.sub_rows}x{g.sub_cols}")
 def _sub_bin_mean_at(frame: np.ndarray, grid: Grid, u: float, v: float) -> np.ndarray:
     """The mean BGR (in [0, 1]) of the sub-bin that holds pixel (u, v), by plain slicing."""
     height, width = frame.shape[:2]
