@@ -1,7 +1,7 @@
 """What one agent's map worker spends on a finished swarm-sim run: its records replayed through the worker's
 own code (MapBuilding, one process, OPENBLAS_NUM_THREADS=1), best of --repeats.
 
-Prints, for the agent's landmarks and pair hints (read from a copy of its state, as tools/eval_run_merge):
+Prints, for the agent's landmarks and pair hints (read from a copy of its state, tools/swarm_sim/held.py):
 - one build of every landmark at once (the baseline: what a worker that sat out the flight does once);
 - the landmarks in windows of --window seconds of capture time, as a worker that keeps up during the
   flight builds them, and the ratio of that total to the one build;
@@ -35,7 +35,7 @@ from drone_agent.runtime.map_service import landmark_row, mapping_params, to_map
 from drone_agent.runtime.map_worker import (  # noqa: E402
     MAP_SCHEME, LandmarkRow, MapBuilding, Setup, to_map_landmarks)
 from protocol import models  # noqa: E402
-from tools.eval_run_merge import held_messages  # noqa: E402
+from tools.swarm_sim.held import held_messages  # noqa: E402
 
 
 def held_rows(run_dir: Path, agent: str) -> tuple[Setup, list[tuple[float, LandmarkRow]], list[models.PairHint]]:
