@@ -16,7 +16,7 @@ from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
 from tools.swarm_sim.routes import assign_routes
 from tools.swarm_sim.truth import (Frame2D, RunTruth, fitted_frame_errors, frame_errors, frame_to_world,
                                    landmark_rms, match_precision, overlapping_pairs, rigid_fit_2d,
-                                   transform_precision)
+                                   transform_errors, transform_precision)
 from tools.swarm_sim.world import generate_world, world_info_for
 
 TRUTH = RunTruth({
@@ -106,19 +106,33 @@ def test_match_precision_counts_matches_that_are_truly_the_same_ground() -> None
     assert match_precision(np.empty((0, 2)), np.empty((0, 2)), 10.0).precision is None
 
 
+def test_transform_errors_are_measured_where_the_drones_share_ground() -> None:
+    true = TRUTH.true_transform("b", "a")
+    turned = Frame2D(true.yaw_rad + math.radians(1.0), true.tx, true.ty)  # a degree off, about b's origin
+    far = np.array([300.0, 0.0])  # in b's frame, 300 m from its origin
+    errors = transform_errors(TRUTH, {("b", "a"): turned, ("a", "b"): TRUTH.true_transform("a", "b")},
+                              {("b", "a"): far, ("a", "b"): np.zeros(2)})
+    assert errors[("b", "a")].yaw_deg == pytest.approx(1.0)
+    assert errors[("b", "a")].translation_m == pytest.approx(300.0 * math.radians(1.0), rel=1e-4)  # 5.2 m there
+    assert errors[("a", "b")].yaw_deg == pytest.approx(0.0, abs=1e-9)
+    assert errors[("a", "b")].translation_m == pytest.approx(0.0, abs=1e-9)
+    at_origin = transform_errors(TRUTH, {("b", "a"): turned}, {("b", "a"): np.zeros(2)})
+    assert at_origin[("b", "a")].translation_m == pytest.approx(0.0, abs=1e-9)  # the turn is about b's origin
+
+
 def test_transform_precision_needs_true_overlap_and_agreement_with_truth() -> None:
-    good = TRUTH.true_transform("b", "a")
     wrong = TRUTH.true_transform("c", "a")
     accepted = {
-        ("b", "a"): good,
+        ("b", "a"): TRUTH.true_transform("b", "a"),
         ("c", "a"): Frame2D(wrong.yaw_rad + math.radians(20.0), wrong.tx, wrong.ty),
         ("c", "b"): TRUTH.true_transform("c", "b"),
     }
+    errors = transform_errors(TRUTH, accepted, {pair: np.array([50.0, 50.0]) for pair in accepted})
     overlapping = [frozenset("ab"), frozenset("ac")]
-    score = transform_precision(TRUTH, accepted, overlapping)
-    assert (score.correct, score.total, score.relevant) == (1, 3, 2)
+    score = transform_precision(errors, overlapping)
+    assert (score.correct, score.total, score.relevant) == (1, 3, 2)  # right but not overlapping: c-b
     assert score.precision == pytest.approx(1 / 3) and score.recall == pytest.approx(0.5)
-    assert transform_precision(TRUTH, {}, overlapping).precision is None
+    assert transform_precision({}, overlapping).precision is None
 
 
 def test_overlapping_pairs_follow_shared_ground() -> None:

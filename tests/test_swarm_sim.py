@@ -19,10 +19,12 @@ import pytest
 
 from drone_agent.runtime.map_service import MAX_FALSE_ALARMS
 from tools import bench_map_rebuilds, eval_run_merge
-from protocol.models import Alignment, Status
-from tools.swarm_sim.cli import UP_WINDOW_S, Progress, plan_run, progress_line, since_takeoff
+from protocol.models import Alignment, GlobalMap, Status
+from tools.swarm_sim.cli import UP_WINDOW_S, Progress, plan_run, progress_line, scored_transforms, since_takeoff
+from tools.swarm_sim.fleet import plan_fleet
+from tools.swarm_sim.report import summary_table
 from tools.swarm_sim.runfile import RunFile
-from tools.swarm_sim.scenario import ScenarioError, load_scenario
+from tools.swarm_sim.scenario import Scenario, ScenarioError, load_scenario
 
 # Issue 6's accuracy targets at the default noise. Frame translation under 2 m at each origin's own
 # start point is printed, not asserted, while issue 6 is open: it is the yaw error times the lever arm
@@ -80,6 +82,10 @@ def assert_accurate(report: dict[str, Any]) -> None:
     assert accuracy["wrong_frames"] == WRONG_FRAMES
     assert accuracy["max_yaw_error_deg"] < MAX_YAW_DEG
     assert accuracy["fused_rms_m"] < MAX_FUSED_RMS_M
+    transforms = report["transforms"]
+    assert "error" not in transforms, transforms  # d000's map rebuilt from its state is the one it served
+    assert transforms["precision"] == 1.0 and transforms["accepted"] >= accuracy["origins"] - 1, transforms
+    assert "precision 100%" in summary_table(report)
     print(f"worst frame translation error at the start points: {accuracy['max_translation_error_m']:.2f} m, "
           f"fused landmark RMS {accuracy['fused_rms_m']:.2f} m")
 
@@ -222,6 +228,11 @@ def test_five_agents_converge_on_an_accurate_map(tmp_path: Path, capsys: pytest.
     assert f"{held['own_landmarks'] + held['peer_landmarks']} landmarks" in replayed, replayed
     assert "the one build" in replayed and "ms each" in replayed and "distinct claims verified" in replayed, replayed
     assert "MiB as columns" in replayed, replayed
+    scenario = Scenario.model_validate(report["scenario"])
+    plans = plan_fleet(scenario.agents, scenario.seed, scenario.duration_s)
+    served = GlobalMap(agent="d000", consensus_origin="d000", map_hash="0" * 16, frames={}, landmarks=())
+    assert "it served 0000000000000000" in scored_transforms(tmp_path / "run", plans, served, scenario)["error"]
+    assert "could not be read back" in scored_transforms(tmp_path / "nowhere", plans, served, scenario)["error"]
 
 
 def test_partition_healed_and_agent_killed_lose_nothing(tmp_path: Path) -> None:

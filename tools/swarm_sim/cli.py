@@ -16,22 +16,27 @@ import os
 import secrets
 import signal
 import socket
+import sqlite3
 import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 from drone_agent.runtime.state import STATE_FILE_NAME
 from protocol import models
-from tools.swarm_sim.fleet import drone_name, plan_fleet
+from protocol.errors import ProtocolError
+from tools.swarm_sim.fleet import DronePlan, drone_name, plan_fleet
+from tools.swarm_sim.held import rebuilt_map
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.network import TwoCells
 from tools.swarm_sim.observer import Observer
 from tools.swarm_sim.processes import DroneProcess, MemoryWatch
 from tools.swarm_sim.records import read_own_records
-from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, write_png
+from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, transform_accuracy, write_png
 from tools.swarm_sim.runfile import Node, RunFile
 from tools.swarm_sim.scenario import Scenario, ScenarioError, load_scenario
+from tools.swarm_sim.truth import Frame2D
 from tools.swarm_sim.world import world_info_for, write_world
 
 SWARM = "sim"
@@ -273,7 +278,8 @@ def run_sim(scenario: Scenario, out: Path) -> int:
                      peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest},
                      peak_pss_mb={n: d.peak_pss_mb for n, d in drones.items() if n in honest})
     records = {name: read_own_records(run.agent_dir(name) / "state" / STATE_FILE_NAME) for name in honest}
-    report = build_report(plans, progress.latest, snapshot, truths, facts, records)
+    transforms = scored_transforms(out, plans, snapshot, scenario)
+    report = build_report(plans, progress.latest, snapshot, truths, facts, records, transforms)
     report["scenario"] = scenario.model_dump()
     report["exit_codes"] = {n: d.exit_codes for n, d in drones.items()}
     (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
@@ -281,6 +287,29 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     print(summary_table(report))
     print(f"report: {out / 'report.json'}  map: {png}")
     return 0 if converged else 1
+
+
+def scored_transforms(run_dir: Path, plans: list[DronePlan], snapshot: models.GlobalMap | None,
+                      scenario: Scenario) -> dict[str, Any] | None:
+    """The served map's pair transforms against the truth (report.transform_accuracy), read from its agent's
+    map rebuilt offline from its state (the snapshot carries no pairs); why not, if that is not the map served.
+
+    Two drones share ground where their tracks, swept by the swath of the lowest drone (the footprint's
+    width, across the track), overlap."""
+    if snapshot is None:
+        return None
+    try:
+        rebuilt = rebuilt_map(run_dir, snapshot.agent)
+    except (OSError, KeyError, ValueError, sqlite3.Error, ProtocolError) as error:
+        return {"error": f"{snapshot.agent}'s state could not be read back ({type(error).__name__}: {error})"}
+    if rebuilt.digest != snapshot.map_hash:
+        return {"error": f"the map rebuilt from {snapshot.agent}'s state is {rebuilt.digest}, "
+                         f"it served {snapshot.map_hash}"}
+    accepted = {(s.a, s.b): Frame2D(s.b_from_a.yaw, float(s.b_from_a.translation[0]), float(s.b_from_a.translation[1]))
+                for s in rebuilt.pairs.values() if s.accepted and s.b_from_a is not None}
+    lowest = min(plan.route.altitude_m for plan in plans)
+    radius = lowest * math.tan(math.radians(scenario.hfov_deg) / 2)
+    return transform_accuracy(plans, accepted, scenario.duration_s, radius)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,11 +15,13 @@ from protocol.keys import KeyKind
 from tools.swarm_sim.fleet import DronePlan, fleet_truth
 from tools.swarm_sim.records import OwnRecords
 from tools.swarm_sim.report_png import MapLayers, write_map_png
-from tools.swarm_sim.truth import Frame2D, FrameError, fitted_frame_errors, frame_errors, landmark_rms
+from tools.swarm_sim.truth import (Frame2D, FrameError, fitted_frame_errors, frame_errors, frame_to_world, landmark_rms,
+                                   overlapping_pairs, transform_errors, transform_precision)
 from tools.swarm_sim.world import open_world
 
 GOSSIP_KINDS = (KeyKind.LANDMARK, KeyKind.BATCH, KeyKind.DIGEST, KeyKind.SYNC)
 MATCH_TOLERANCE_M = 10.0
+TRACK_SAMPLES = 400  # points along each true route (the map's tracks, the pairs' shared ground)
 
 
 @dataclass(frozen=True)
@@ -97,14 +99,41 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
     }
 
 
+def transform_accuracy(plans: list[DronePlan], accepted: Mapping[tuple[str, str], Frame2D], duration_s: float,
+                       footprint_radius_m: float) -> dict[str, Any]:
+    """The map's accepted pair transforms (a -> b) against the truth: the share that join drones whose true
+    ground overlaps and agree with the truth within 5 deg and 10 m (precision), the share of the truly
+    overlapping pairs they cover (recall), and their errors, the translation's where the two drones' tracks
+    meet (halfway between their centres). A frame is placed through these transforms (spread by the joint
+    fit where they close loops): their errors are where the frames' errors come from."""
+    truth = fleet_truth(plans)
+    times = np.linspace(0.0, duration_s, TRACK_SAMPLES)
+    tracks = {p.name: p.route.track(times)[:, :2] for p in plans}
+    shared = {(a, b): frame_to_world(truth.starts[a]).inverse().apply(0.5 * (tracks[a].mean(axis=0) + tracks[b].mean(axis=0)))
+              for a, b in accepted}
+    errors = transform_errors(truth, accepted, shared)
+    score = transform_precision(errors, overlapping_pairs(tracks, footprint_radius_m))
+    yaw = [e.yaw_deg for e in errors.values()]
+    shift = [e.translation_m for e in errors.values()]
+    return {
+        "accepted": score.total, "correct": score.correct, "overlapping_pairs": score.relevant,
+        "precision": score.precision, "recall": score.recall,
+        "yaw_error_deg": {"median": float(np.median(yaw)) if yaw else None, "max": max(yaw, default=None)},
+        "translation_error_m": {"median": float(np.median(shift)) if shift else None, "max": max(shift, default=None)},
+        "errors": {f"{a}-{b}": {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for (a, b), e in errors.items()},
+    }
+
+
 def _error_rows(errors: Mapping[str, FrameError]) -> dict[str, dict[str, float]]:
     return {o: {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for o, e in errors.items()}
 
 
 def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
                  snapshot: models.GlobalMap | None, truths: Mapping[str, dict[int, tuple[float, float]]],
-                 facts: RunFacts, records: Mapping[str, OwnRecords]) -> dict[str, Any]:
-    """Every figure of the run, as one JSON-ready document.
+                 facts: RunFacts, records: Mapping[str, OwnRecords], transforms: Mapping[str, Any] | None = None
+                 ) -> dict[str, Any]:
+    """Every figure of the run, as one JSON-ready document; `transforms` scores the map's pair transforms
+    (transform_accuracy, or why they could not be scored).
 
     The byte minimum of an agent is every other agent's descriptors once (their exact encoded sizes);
     pair hints ride the same stream and count as overhead above it.
@@ -143,6 +172,7 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
         "peak_pss_mb_max": max(facts.peak_pss_mb.values(), default=None),
         "cpu_s_total": sum(facts.cpu_s.values()),
         "accuracy": accuracy(plans, snapshot, truths) if snapshot is not None else None,
+        "transforms": transforms,
         "agents": agents,
     }
 
@@ -178,9 +208,6 @@ def summary_table(report: Mapping[str, Any]) -> str:
     acc = report.get("accuracy") or {}
     ratio = report["bytes_ratio_to_minimum"]
 
-    def fmt(value: Any, spec: str = ".2f") -> str:
-        return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
-
     rows = [
         ("converged", str(report["converged"])),
         ("wall time", f"{report['wall_s']:.0f} s"),
@@ -189,17 +216,35 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("pair hints published", f"{report['hints_published']} ({report['hint_bytes_published'] / 1024:.0f} KiB)"),
         ("distinct map hashes", str(report["distinct_map_hashes"])),
         ("aligned origins", f"{acc.get('aligned_origins', 0)}/{acc.get('origins', '-')}"),
-        ("max yaw error", f"{fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
-        ("max frame translation error", f"{fmt(acc.get('max_translation_error_m'), '.2f')} m"),
-        ("worst frame after the landmark fit", f"{fmt(acc.get('max_yaw_error_fitted_deg'))} deg, "
-                                               f"{fmt(acc.get('max_translation_error_fitted_m'))} m"),
-        ("fused landmark RMS", f"{fmt(acc.get('fused_rms_m'))} m"),
-        ("cross-drone match precision", fmt(acc.get("cross_drone_match_precision"), ".2%")),
-        ("convergence after last landmark", f"{fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),
-        ("bytes in / minimum (mean, max)", f"{fmt(ratio['mean'])}, {fmt(ratio['max'])}"),
+        ("max yaw error", f"{_fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
+        ("max frame translation error", f"{_fmt(acc.get('max_translation_error_m'), '.2f')} m"),
+        ("worst frame after the landmark fit", f"{_fmt(acc.get('max_yaw_error_fitted_deg'))} deg, "
+                                               f"{_fmt(acc.get('max_translation_error_fitted_m'))} m"),
+        ("fused landmark RMS", f"{_fmt(acc.get('fused_rms_m'))} m"),
+        ("cross-drone match precision", _fmt(acc.get("cross_drone_match_precision"), ".2%")),
+        ("accepted transforms", _transforms_line(report.get("transforms"))),
+        ("convergence after last landmark", f"{_fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),
+        ("bytes in / minimum (mean, max)", f"{_fmt(ratio['mean'])}, {_fmt(ratio['max'])}"),
         ("peak RSS / PSS per agent (max)",
-         f"{fmt(report['peak_rss_mb_max'], '.0f')} / {fmt(report['peak_pss_mb_max'], '.0f')} MB"),
+         f"{_fmt(report['peak_rss_mb_max'], '.0f')} / {_fmt(report['peak_pss_mb_max'], '.0f')} MB"),
         ("CPU, all agents", f"{report['cpu_s_total']:.0f} s"),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k.ljust(width)}  {v}" for k, v in rows)
+
+
+def _transforms_line(transforms: Mapping[str, Any] | None) -> str:
+    """The pair transforms' row of the summary: their count, precision, recall and errors."""
+    if not transforms:
+        return "-"
+    if "error" in transforms:
+        return f"not scored: {transforms['error']}"
+    return (f"{transforms['accepted']}, precision {_fmt(transforms['precision'], '.0%')}, recall "
+            f"{_fmt(transforms['recall'], '.0%')}; errors median {_fmt(transforms['yaw_error_deg']['median'])} deg "
+            f"{_fmt(transforms['translation_error_m']['median'])} m, max {_fmt(transforms['yaw_error_deg']['max'])} deg "
+            f"{_fmt(transforms['translation_error_m']['max'])} m")
+
+
+def _fmt(value: Any, spec: str = ".2f") -> str:
+    """A figure of the summary; "-" when there is none."""
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)

@@ -99,6 +99,22 @@ def fitted_frame_errors(truth: RunTruth, consensus_to_world: Frame2D, estimated:
             for origin, estimate in sorted(estimated.items())}
 
 
+def transform_errors(truth: RunTruth, accepted: Mapping[tuple[str, str], Frame2D],
+                     at: Mapping[tuple[str, str], np.ndarray]) -> dict[tuple[str, str], FrameError]:
+    """For each accepted (from, to) transform, |yaw| error against the true one and how far it puts the
+    point `at[pair]` (from's local north, east: where the two drones share ground) from where the truth does.
+
+    Measured at the shared ground, not at from's origin, where a right alignment a degree off lands metres
+    away for every hundred metres between the two."""
+    errors = {}
+    for pair, estimate in sorted(accepted.items()):
+        true = truth.true_transform(*pair)
+        point = np.asarray(at[pair], dtype=np.float64).reshape(1, 2)
+        errors[pair] = FrameError(abs(math.degrees(wrap_angle(estimate.yaw_rad - true.yaw_rad))),
+                                  float(np.linalg.norm(estimate.apply(point) - true.apply(point))))
+    return errors
+
+
 def _frame_error(estimate: Frame2D, true: Frame2D) -> FrameError:
     return FrameError(abs(math.degrees(wrap_angle(estimate.yaw_rad - true.yaw_rad))),
                       math.hypot(estimate.tx - true.tx, estimate.ty - true.ty))
@@ -168,21 +184,14 @@ def match_precision(true_a: np.ndarray, true_b: np.ndarray, tolerance_m: float) 
     return Precision(int(np.sum(np.linalg.norm(a - b, axis=1) <= tolerance_m)), len(a))
 
 
-def transform_precision(truth: RunTruth, accepted: Mapping[tuple[str, str], Frame2D],
-                        overlapping: Iterable[frozenset[str]], yaw_tol_deg: float = 5.0,
-                        translation_tol_m: float = 10.0) -> Precision:
-    """Accepted (from, to) transforms that join truly overlapping origins and agree with the truth within tolerance.
-
-    The recall's denominator is the number of truly overlapping pairs.
-    """
+def transform_precision(errors: Mapping[tuple[str, str], FrameError], overlapping: Iterable[frozenset[str]],
+                        yaw_tol_deg: float = 5.0, translation_tol_m: float = 10.0) -> Precision:
+    """Accepted transforms (their `errors`, see transform_errors) that join truly overlapping origins and agree
+    with the truth within tolerance. The recall's denominator is the number of truly overlapping pairs."""
     pairs = {frozenset(p) for p in overlapping}
-    correct = 0
-    for (source, target), estimate in accepted.items():
-        true = truth.true_transform(source, target)
-        close = (abs(math.degrees(wrap_angle(estimate.yaw_rad - true.yaw_rad))) <= yaw_tol_deg
-                 and math.hypot(estimate.tx - true.tx, estimate.ty - true.ty) <= translation_tol_m)
-        correct += int(frozenset((source, target)) in pairs and close)
-    return Precision(correct, len(accepted), len(pairs))
+    correct = sum(1 for pair, error in errors.items() if frozenset(pair) in pairs
+                  and error.yaw_deg <= yaw_tol_deg and error.translation_m <= translation_tol_m)
+    return Precision(correct, len(errors), len(pairs))
 
 
 def overlapping_pairs(tracks: Mapping[str, np.ndarray], footprint_radius_m: float, min_shared_m2: float = 400.0,
