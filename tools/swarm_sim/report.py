@@ -109,7 +109,8 @@ def transform_accuracy(plans: list[DronePlan], accepted: Mapping[tuple[str, str]
     truth = fleet_truth(plans)
     times = np.linspace(0.0, duration_s, TRACK_SAMPLES)
     tracks = {p.name: p.route.track(times)[:, :2] for p in plans}
-    shared = {(a, b): frame_to_world(truth.starts[a]).inverse().apply(0.5 * (tracks[a].mean(axis=0) + tracks[b].mean(axis=0)))
+    centres = {name: track.mean(axis=0) for name, track in tracks.items()}
+    shared = {(a, b): frame_to_world(truth.starts[a]).inverse().apply(0.5 * (centres[a] + centres[b]))
               for a, b in accepted}
     errors = transform_errors(truth, accepted, shared)
     score = transform_precision(errors, overlapping_pairs(tracks, footprint_radius_m))
@@ -120,7 +121,8 @@ def transform_accuracy(plans: list[DronePlan], accepted: Mapping[tuple[str, str]
         "precision": score.precision, "recall": score.recall,
         "yaw_error_deg": {"median": float(np.median(yaw)) if yaw else None, "max": max(yaw, default=None)},
         "translation_error_m": {"median": float(np.median(shift)) if shift else None, "max": max(shift, default=None)},
-        "errors": {f"{a}-{b}": {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m} for (a, b), e in errors.items()},
+        "errors": {f"{a}-{b}": {"yaw_deg": e.yaw_deg, "translation_m": e.translation_m}
+                   for (a, b), e in errors.items()},
     }
 
 
@@ -239,10 +241,10 @@ def _transforms_line(transforms: Mapping[str, Any] | None) -> str:
         return "-"
     if "error" in transforms:
         return f"not scored: {transforms['error']}"
+    yaw, shift = transforms["yaw_error_deg"], transforms["translation_error_m"]
     return (f"{transforms['accepted']}, precision {_fmt(transforms['precision'], '.0%')}, recall "
-            f"{_fmt(transforms['recall'], '.0%')}; errors median {_fmt(transforms['yaw_error_deg']['median'])} deg "
-            f"{_fmt(transforms['translation_error_m']['median'])} m, max {_fmt(transforms['yaw_error_deg']['max'])} deg "
-            f"{_fmt(transforms['translation_error_m']['max'])} m")
+            f"{_fmt(transforms['recall'], '.0%')}; errors median {_fmt(yaw['median'])} deg {_fmt(shift['median'])} m, "
+            f"max {_fmt(yaw['max'])} deg {_fmt(shift['max'])} m")
 
 
 def _fmt(value: Any, spec: str = ".2f") -> str:
