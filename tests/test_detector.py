@@ -56,8 +56,18 @@ def test_the_landmark_lies_where_the_novelty_is_in_its_bin() -> None:
     frames[20][31:39, 108:119] = (40, 40, 200)  # a small roof in the bin's top right sub-bin (106..120, 30..40)
     landmark = _landmark_of(frames)
     assert landmark.bin == (1, 2)
-    u, v = landmark.pixel
-    assert 106 <= u <= 120 and 30 <= v <= 40  # not the bin's centre (100, 45)
+    assert landmark.pixel == pytest.approx((113.5, 35.0), abs=0.5)  # the roof's own centre, pixel by pixel
+
+
+def test_a_roof_across_sub_bins_is_found_at_its_centre_on_textured_ground() -> None:
+    rng = np.random.default_rng(7)
+    frames = [_field(rng) for _ in range(30)]
+    frames[20][41:53, 88:110] = (40, 40, 200)  # across four sub-bins of bin (1, 2), none filled
+    detector = LandmarkDetector(warmup=5)
+    found = [c for index, frame in enumerate(frames) for c in detector.update(frame, float(index))]
+    landmark = min(found + detector.finish(), key=lambda c: c.density)  # the roof's drop, not the noise's
+    assert landmark.bin == (1, 2) and landmark.frame is frames[20]
+    assert landmark.pixel == pytest.approx((99.0, 47.0), abs=0.5)  # a sub-bin weighting would pull it to one
 
 
 def test_a_bin_that_changes_evenly_keeps_its_centre() -> None:

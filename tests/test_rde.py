@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drone_agent.perception.frames import Grid, bin_vectors, sub_bin_centres
+from drone_agent.perception.frames import Grid, bin_vectors
 from drone_agent.perception.rde import RecursiveDensity
 
 GRIDS = [Grid(), Grid(1, 1, 1, 1), Grid(2, 4, 3, 2), Grid(4, 3, 2, 5)]
@@ -44,32 +44,6 @@ def _random_frames(rng: np.random.Generator, count: int, height: int, width: int
 def test_bin_vectors_are_exact_sub_bin_means(grid: Grid, shape: tuple[int, int]) -> None:
     frame = np.random.default_rng(3).integers(0, 256, size=(*shape, 3), dtype=np.uint8)
     assert np.allclose(bin_vectors(frame, grid), _direct_bin_vectors(frame, grid), atol=1e-12, rtol=0)
-
-
-def _sub_bin_mean_at(frame: np.ndarray, grid: Grid, u: float, v: float) -> np.ndarray:
-    """The mean BGR (in [0, 1]) of the sub-bin that holds pixel (u, v), by plain slicing."""
-    height, width = frame.shape[:2]
-    n_rows, n_cols = grid.rows * grid.sub_rows, grid.cols * grid.sub_cols
-    ys = [(i * height) // n_rows for i in range(n_rows + 1)]
-    xs = [(j * width) // n_cols for j in range(n_cols + 1)]
-    i = next(k for k in range(n_rows) if ys[k] <= v < ys[k + 1])
-    j = next(k for k in range(n_cols) if xs[k] <= u < xs[k + 1])
-    return frame[ys[i]:ys[i + 1], xs[j]:xs[j + 1]].astype(np.float64).mean(axis=(0, 1)) / 255.0
-
-
-@pytest.mark.parametrize("grid", GRIDS, ids=lambda g: f"{g.rows}x{g.cols}/{g.sub_rows}x{g.sub_cols}")
-def test_sub_bin_centres_tile_each_bin_in_the_order_of_its_vector(grid: Grid) -> None:
-    frame = np.random.default_rng(4).integers(0, 256, size=(37, 53, 3), dtype=np.uint8)
-    vectors = bin_vectors(frame, grid)
-    for row in range(grid.rows):
-        for col in range(grid.cols):
-            centres = sub_bin_centres(37, 53, grid, row, col)
-            x, y, w, h = grid.bin_rect(row, col, 37, 53)
-            assert centres.shape == (grid.sub_rows * grid.sub_cols, 2)
-            assert np.all((centres[:, 0] > x) & (centres[:, 0] < x + w) & (centres[:, 1] > y) & (centres[:, 1] < y + h))
-            assert np.allclose(centres.mean(axis=0), (x + w / 2, y + h / 2), atol=1.0)
-            for (u, v), sub_mean in zip(centres, vectors[row * grid.cols + col].reshape(-1, 3)):
-                assert np.allclose(sub_mean, _sub_bin_mean_at(frame, grid, u, v), atol=1e-12, rtol=0)
 
 
 def test_bin_vector_channels_are_bgr() -> None:

@@ -45,7 +45,7 @@ from tools.swarm_sim.world import world_info_for, write_world  # noqa: E402
 
 WRONG_YAW_DEG = 5.0
 WRONG_TRANSLATION_M = 10.0
-CACHE_VERSION = 2  # 2: a landmark lies at the novelty in its bin, not the bin centre
+CACHE_VERSION = 3  # 2: a landmark lies at the novelty in its bin, not the bin centre; 3: found pixel by pixel
 
 
 @dataclass(frozen=True)

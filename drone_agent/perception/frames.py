@@ -116,16 +116,6 @@ def bin_vectors(frame: np.ndarray, grid: Grid) -> np.ndarray:
     return vectors
 
 
-def sub_bin_centres(height: int, width: int, grid: Grid, row: int, col: int) -> np.ndarray:
-    """The pixel centres (u, v) of bin (row, col)'s sub-bins, (sub_rows * sub_cols, 2), in the order of the
-    bin's vector (row-major, as bin_vectors lays it out)."""
-    ys, xs = _edges(height, width, grid)
-    y = ys[row * grid.sub_rows:(row + 1) * grid.sub_rows + 1]
-    x = xs[col * grid.sub_cols:(col + 1) * grid.sub_cols + 1]
-    u, v = np.meshgrid((x[:-1] + x[1:]) / 2.0, (y[:-1] + y[1:]) / 2.0)
-    return np.column_stack([u.ravel(), v.ravel()])
-
-
 def is_finite_time(t: object) -> bool:
     """True for a usable timestamp (a real, finite number)."""
     return isinstance(t, numbers.Real) and not isinstance(t, bool) and math.isfinite(t)
