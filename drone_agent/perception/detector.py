@@ -95,7 +95,8 @@ def novelty_pixel(pixels: np.ndarray, mean: np.ndarray, grid: Grid) -> tuple[flo
     """Where in a bin the novelty lies, in the bin's own pixel coordinates (u, v): the centroid of its
     `pixels` (BGR) weighted by the squared distance of each one's colour from its sub-bin's running mean
     (RDE's mu, `mean`) to the fourth power, so that the weight sits on what made the drop (a roof, a
-    pond), not on the ground around it; the bin's centre if no pixel strays (about 0.2 ms a bin of a 640x480 frame).
+    pond), not on the ground around it; the bin's centre if no pixel strays. About 0.2 ms for a bin of
+    a 640x480 frame, for each landmark (not each frame).
 
     The paper keeps the whole frame; DESIGN.md places a landmark under its bin's centre. But what made
     the drop may sit anywhere in a bin, and two drones' bins frame it differently: the same thing must be
@@ -103,9 +104,9 @@ def novelty_pixel(pixels: np.ndarray, mean: np.ndarray, grid: Grid) -> tuple[flo
     median 4.1-4.2 m apart at the bin centre in six 50-drone swarm-sim runs, 3.5-3.6 m at the sub-bins'
     centres weighted by their colour's distance (squared). Pixel by pixel, offline (tools/eval_sim_merge.py,
     every frame of 120 s flights at 3 fps, every pair searched; 10 drones seeds 1 and 2, 25 and 50 drones):
-    3.16/3.47/3.44/3.23 -> 2.49/2.85/2.88/2.66 m apart (median), the worst frame 0.56/0.55/0.60/0.97 ->
-    0.54/0.43/0.27/0.52 deg and 1.37/1.79/2.41/4.66 -> 0.90/2.22/1.83/3.62 m, the fused RMS 0.77/0.90/0.79/
-    1.07 -> 0.56/0.86/0.70/1.00 m. The squared distance alone moved the gap the other way (3.30 m for the
+    3.16/3.47/3.44/3.23 -> 2.48/2.85/2.89/2.66 m apart (median), the worst frame 0.56/0.55/0.60/0.97 ->
+    0.54/0.42/0.26/0.52 deg and 1.37/1.79/2.41/4.66 -> 0.91/2.15/1.83/3.69 m, the fused RMS 0.77/0.90/0.79/
+    1.07 -> 0.56/0.86/0.71/0.99 m. The squared distance alone moved the gap the other way (3.30 m for the
     first), squared once more half as far (2.87/3.15/3.09 m); to the eighth power, the most stray 2-10 %
     of the pixels alone, or a 7-pixel blur of the distances first, about as far as here, no better over all.
     On the real survey (tests/test_real_merge.py, the agent's 7x7 bins) the shared places rose from 298 to
