@@ -318,8 +318,7 @@ def expected_hash(blobs: dict[tuple[str, int], bytes], key: bytes) -> str:
     function of the set they hold, however it arrived."""
     from drone_agent.mapping import GlobalMapBuilder
     from drone_agent.runtime.config import MappingSection
-    from drone_agent.runtime.map_service import mapping_params, to_map_hint
-    from drone_agent.runtime.map_service import landmark_row
+    from drone_agent.runtime.map_service import landmark_row, mapping_params, to_map_hint
     from drone_agent.runtime.map_worker import to_map_landmark
 
     builder = GlobalMapBuilder(mapping_params(MappingSection()), searcher="observer")

@@ -27,7 +27,7 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, RigidTransform  # noqa: E402
+from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams  # noqa: E402
 from drone_agent.navigation.geolocation import CameraIntrinsics  # noqa: E402
 from drone_agent.perception.frames import Grid  # noqa: E402
 from drone_agent.runtime.agent import make_estimator  # noqa: E402
@@ -40,7 +40,7 @@ from tools.swarm_sim.fleet import DronePlan, fleet_truth, plan_fleet  # noqa: E4
 from tools.swarm_sim.layout import area_layout  # noqa: E402
 from tools.swarm_sim.recording import DEFAULT_EPOCH_S, record_flight  # noqa: E402
 from tools.swarm_sim.render import Camera  # noqa: E402
-from tools.swarm_sim.truth import Frame2D, RunTruth, frame_errors, landmark_rms, overlapping_pairs  # noqa: E402
+from tools.swarm_sim.truth import RunTruth, frame_2d, frame_errors, landmark_rms, overlapping_pairs  # noqa: E402
 from tools.swarm_sim.world import world_info_for, write_world  # noqa: E402
 
 WRONG_YAW_DEG = 5.0
@@ -190,11 +190,6 @@ class Score:
     fused_count: int
     multi_source: int
     per_origin: dict[str, tuple[float, float]]
-
-
-def frame_2d(transform: RigidTransform) -> Frame2D:
-    """A mapping RigidTransform as the truth module's planar transform."""
-    return Frame2D(transform.yaw, float(transform.translation[0]), float(transform.translation[1]))
 
 
 def score_map(built: GlobalMap, truth: RunTruth, observed: list[DroneObservations],

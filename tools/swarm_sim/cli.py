@@ -36,7 +36,7 @@ from tools.swarm_sim.records import read_own_records
 from tools.swarm_sim.report import RunFacts, build_report, read_truth, summary_table, transform_accuracy, write_png
 from tools.swarm_sim.runfile import Node, RunFile
 from tools.swarm_sim.scenario import Scenario, ScenarioError, load_scenario
-from tools.swarm_sim.truth import Frame2D
+from tools.swarm_sim.truth import frame_2d
 from tools.swarm_sim.world import world_info_for, write_world
 
 SWARM = "sim"
@@ -305,8 +305,7 @@ def scored_transforms(run_dir: Path, plans: list[DronePlan], snapshot: models.Gl
     if rebuilt.digest != snapshot.map_hash:
         return {"error": f"the map rebuilt from {snapshot.agent}'s state is {rebuilt.digest}, "
                          f"it served {snapshot.map_hash}"}
-    accepted = {(s.a, s.b): Frame2D(s.b_from_a.yaw, float(s.b_from_a.translation[0]), float(s.b_from_a.translation[1]))
-                for s in rebuilt.pairs.values() if s.accepted and s.b_from_a is not None}
+    accepted = {(s.a, s.b): frame_2d(s.b_from_a) for s in rebuilt.pairs.values() if s.accepted and s.b_from_a is not None}
     lowest = min(plan.route.altitude_m for plan in plans)
     radius = lowest * math.tan(math.radians(scenario.hfov_deg) / 2)
     return transform_accuracy(plans, accepted, scenario.duration_s, radius)

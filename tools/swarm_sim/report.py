@@ -184,7 +184,7 @@ def write_png(path: Path, world_path: Path, plans: list[DronePlan], duration_s: 
               tracks: Mapping[str, list[tuple[float, float, float]]]) -> Path:
     """The global map over the world: true tracks, estimated tracks and origins, fused landmarks."""
     world, info = open_world(world_path)
-    times = np.linspace(0.0, duration_s, 400)
+    times = np.linspace(0.0, duration_s, TRACK_SAMPLES)
     layers_kwargs: dict[str, Any] = {
         "true_tracks": {p.name: p.route.track(times)[:, :2] for p in plans},
         "true_origins": {p.name: p.start for p in plans},

@@ -7,11 +7,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from tools.swarm_sim.frames import StartFrame, rotation_2d, wrap_angle
+
+if TYPE_CHECKING:  # the truth needs no mapping code to run
+    from drone_agent.mapping import RigidTransform
 
 
 @dataclass(frozen=True)
@@ -34,6 +38,11 @@ class Frame2D:
     def inverse(self) -> Frame2D:
         t = -rotation_2d(-self.yaw_rad) @ np.array([self.tx, self.ty])
         return Frame2D(wrap_angle(-self.yaw_rad), float(t[0]), float(t[1]))
+
+
+def frame_2d(transform: RigidTransform) -> Frame2D:
+    """A mapping RigidTransform as a planar transform (its yaw and horizontal translation)."""
+    return Frame2D(transform.yaw, float(transform.translation[0]), float(transform.translation[1]))
 
 
 def frame_to_world(start: StartFrame) -> Frame2D:
