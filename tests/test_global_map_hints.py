@@ -1,9 +1,12 @@
 """Hint mode: each agent searches only its own pairs, and every edge comes from verified pair hints."""
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
-from drone_agent.mapping.global_map import GlobalMapBuilder, build_global_map
+from drone_agent.mapping.global_map import GlobalMapBuilder, SearchStopped, build_global_map
 from drone_agent.mapping.hints import NO_HINT, PENDING, PairHint
 from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.params import MappingParams
@@ -226,3 +229,39 @@ def test_the_same_claim_from_both_drones_of_a_pair_is_verified_once_and_a_differ
     assert both.add_hints([PairHint("o0", 5, "o0", "o1", wrong)]) == 1
     assert both.build().digest == alone.build().digest
     assert both.hints_verified == 2
+
+
+def stop_after(calls: int) -> Callable[[], bool]:
+    """A should_stop that lets `calls` pairs through, then stops every search."""
+    asked = itertools.count()
+    return lambda: next(asked) >= calls
+
+
+def test_a_search_stopped_between_pairs_leaves_the_rest_for_the_next_and_the_same_map() -> None:
+    """Stopped at every possible pair, in hint mode and in a full search, the builder builds on to the map
+    it builds unstopped: the pairs done are kept, the rest are searched next time."""
+    landmarks = strip_landmarks()
+    hints = gossip_round({f"o{k}": builder_of(f"o{k}", landmarks) for k in range(len(WINDOWS))}, [])
+    for searcher in ("o1", None):
+        reference = builder_of(searcher, landmarks, hints).build()
+        pairs = 0
+        for calls in itertools.count():
+            builder = builder_of(searcher, landmarks, hints)
+            try:
+                builder.search(stop_after(calls))
+            except SearchStopped:
+                done = builder.pairs_recomputed
+                assert done == calls  # stopped before the next pair, not within one
+                assert builder.build().canonical == reference.canonical
+                continue
+            pairs = calls
+            break
+        assert pairs >= len(WINDOWS) - 1  # the stops fell between every pair there was
+
+
+def builder_of(searcher: str | None, landmarks: list[MapLandmark], hints: Sequence[PairHint] = ()) -> GlobalMapBuilder:
+    """A builder that holds these landmarks and hints, not built yet."""
+    builder = GlobalMapBuilder(searcher=searcher)
+    builder.add(landmarks)
+    builder.add_hints(hints)
+    return builder

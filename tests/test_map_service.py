@@ -4,19 +4,23 @@ from __future__ import annotations
 import asyncio
 import fcntl
 import os
+import pickle
 import signal
+import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.synthetic import observe, random_pose, random_world
 from drone_agent.runtime.map_service import MapResult, MapService, landmark_row, seal_snapshot, snapshot_message
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import (PIPE_BYTES, MapBuilding, MapWorker, Setup, to_map_landmark, to_map_landmarks,
-                                           widen_pipe, worth_publishing)
+from drone_agent.runtime.map_worker import (CANCEL, FRAME_HEADER, PIPE_BYTES, Cancelled, MapBuilding, MapWorker, Requests, Setup, frame,
+                                           serve, to_map_landmark, to_map_landmarks, widen_pipe, worth_publishing)
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -272,6 +276,50 @@ def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
     assert set(sizes.values()) == {PIPE_BYTES}
 
 
+@pytest.mark.skipif(not Path("/proc/sys/fs/pipe-max-size").exists()
+                    or int(Path("/proc/sys/fs/pipe-max-size").read_text()) < PIPE_BYTES,
+                    reason="needs Linux with pipes of PIPE_BYTES allowed")
+def test_a_cancel_stops_the_build_under_way_and_one_after_it_is_dropped() -> None:
+    """The worker's loop in a thread, over real pipes, spoken to as the agent does. A cancel already
+    waiting when the first build searches stops it; the next build goes on from what it took in; a
+    cancel that comes between builds is dropped, and the build after it runs whole."""
+    rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
+    setup = Setup("o0", MappingParams(), models.MAX_HINT_MATCHES)
+    request_read, request_write = os.pipe()
+    reply_read, reply_write = os.pipe()
+    with os.fdopen(request_write, "wb") as requests, os.fdopen(reply_read, "rb") as replies:
+        widen_pipe(requests)  # the first build's batch and the cancel behind it, in the pipe at once
+        worker = threading.Thread(target=serve_and_close, args=(request_read, os.fdopen(reply_write, "wb")))
+        worker.start()
+
+        def ask(*messages: object) -> object:
+            for message in messages:
+                requests.writelines(frame(message))
+            requests.flush()
+            (size,) = FRAME_HEADER.unpack(replies.read(FRAME_HEADER.size))
+            return pickle.loads(replies.read(size))
+
+        requests.writelines(frame(setup))
+        answers = [ask((rows, []), CANCEL), ask(([], [])), ask(CANCEL, ([], []))]
+        requests.close()
+        worker.join(BOUND_S)
+    whole = MapBuilding(setup).build(rows, [])
+    assert not worker.is_alive()
+    assert [type(answer) for answer in answers] == [Cancelled, MapResult, MapResult]
+    assert answers[0].build_cpu_s > 0.0
+    assert [answer.landmarks for answer in answers[1:]] == [len(rows)] * 2
+    assert answers[1].digest == answers[2].digest == whole.digest
+
+
+def serve_and_close(requests: int, replies: BinaryIO) -> None:
+    """The worker's loop on these pipe ends, closing both when the requests end."""
+    try:
+        serve(Requests(requests), replies)
+    finally:
+        replies.close()
+        os.close(requests)
+
+
 def test_widening_what_is_not_a_pipe_changes_nothing(tmp_path: Path) -> None:
     widen_pipe(None)  # an event loop whose transport names no pipe
     with open(tmp_path / "plain", "wb") as plain:
@@ -318,6 +366,44 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
 
     during, after, prompt = asyncio.run(scenario())
     assert (during, after, prompt) == (1, 2, 1)
+
+
+def eight_strips() -> list[models.LandmarkDescriptor]:
+    """Eight origins over overlapping strips of one world: o0's search has seven pairs to go through."""
+    rng = np.random.default_rng(8)
+    world = random_world(rng, 800, (2000.0, 250.0))
+    landmarks = []
+    for k in range(8):
+        inside = np.nonzero(np.abs(world.positions[:, 0] - 250.0 * k) < 200.0)[0]
+        landmarks += observe(world, f"o{k}", inside, random_pose(rng, 300.0), rng, 0.5, 0.4)
+    return [descriptor(lm) for lm in landmarks]
+
+
+def test_catching_up_cancels_the_build_under_way_for_the_landmarks_that_came_during_it() -> None:
+    async def scenario() -> tuple[int, int, list[int]]:
+        landmarks = eight_strips()
+        results: list[MapResult] = []
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append)
+        for landmark in landmarks[:-40]:
+            service.add(landmark)
+        stop = asyncio.Event()
+        run = asyncio.create_task(service.run(stop, KEY))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + BOUND_S
+        while not (service.worker is not None and service.worker.cancel_possible) and loop.time() < deadline:
+            await asyncio.sleep(0.001)  # the first batch is sent whole: its build is under way
+        for landmark in landmarks[-40:]:
+            service.add(landmark)
+        service.catch_up()
+        while (not results or results[-1].landmarks < len(landmarks)) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        stop.set()
+        await run
+        return service.cancelled, service.builds, [result.landmarks for result in results]
+
+    cancelled, builds, held = asyncio.run(scenario())
+    assert cancelled == 1
+    assert held[-1] == len(eight_strips()) and all(count == held[-1] for count in held)  # none built short
 
 
 def test_a_batch_of_megabytes_crosses_to_the_worker_whole() -> None:

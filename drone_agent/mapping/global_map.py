@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -288,6 +288,14 @@ def canonical_encoding(frames: dict[str, OriginFrame], landmarks: list[FusedLand
     return json.dumps(header, separators=(",", ":"), sort_keys=True).encode() + b"\n" + body + rounded
 
 
+class SearchStopped(Exception):
+    """A search stopped between pairs on request (GlobalMapBuilder.search's `should_stop`)."""
+
+
+def _never() -> bool:
+    return False
+
+
 class GlobalMapBuilder:
     """Grow-only landmark set with a per-pair cache; `build()` gives the same map as a one-shot build."""
 
@@ -309,6 +317,7 @@ class GlobalMapBuilder:
         self._assembled_pairs: dict[tuple[str, str], PairOutcome] = {}  # the pairs `_built` was assembled from
         self._origins_changed = False  # an origin's landmarks changed since `_built` was assembled
         self._placement: tuple[bytes, dict[str, OriginFrame], Dropped] | None = None
+        self._should_stop: Callable[[], bool] = _never
         self.duplicates = 0
         self.conflicts = 0
         self.pairs_recomputed = 0
@@ -391,9 +400,13 @@ class GlobalMapBuilder:
                                          self._origin_sets[b].seqs[inliers.index_b], limit)
         return found
 
-    def search(self) -> None:
+    def search(self, should_stop: Callable[[], bool] | None = None) -> None:
         """The first half of a build: realign the pairs that changed (in hint mode the searcher's own and
-        the hinted), so that findings() is current. build() does it too, then assembles the map."""
+        the hinted), so that findings() is current. build() does it too, then assembles the map.
+
+        `should_stop` is asked between pairs; when it says so, SearchStopped is raised and the pairs not
+        yet realigned are left changed for the next search (those done stay done: each is cached).
+        """
         if not self._dirty and not self._hinted:
             return
         limit = self.params.max_landmarks_per_origin
@@ -406,6 +419,15 @@ class GlobalMapBuilder:
         hinted, self._hinted = self._hinted, set()
         self._origins_changed = self._origins_changed or bool(dirty)
         self.pairs_recomputed = self.pairs_realigned = self.hints_verified = 0
+        self._should_stop = should_stop or _never
+        try:
+            self._search(dirty, hinted)
+        except SearchStopped:
+            self._dirty |= dirty
+            self._hinted |= hinted
+            raise
+
+    def _search(self, dirty: set[str], hinted: set[tuple[str, str]]) -> None:
         names = sorted(self._origin_sets)
         if self._cache is not None:
             self._cache.refresh(self._origin_sets)
@@ -415,7 +437,7 @@ class GlobalMapBuilder:
                 for first, second, candidates, key in self._candidates(origin, stale):
                     self._realign(first, second, candidates, key)
         else:
-            hinted -= self._examine(names, dirty | {origin for pair in hinted for origin in pair})
+            hinted = hinted - self._examine(names, dirty | {origin for pair in hinted for origin in pair})
         for pair in sorted(hinted):
             if pair in self._pairs:  # both sides held and unchanged: verify the new hints on the same candidates
                 self._pairs[pair] = self._from_hints(*pair, self._pairs[pair].match, self._pairs[pair].candidate_key)
@@ -485,6 +507,8 @@ class GlobalMapBuilder:
 
     def _realign(self, a: str, b: str, candidates: Candidates, key: bytes) -> None:
         """The pair's outcome from its candidates; RANSAC reruns only if `key` differs from the cached one."""
+        if self._should_stop():
+            raise SearchStopped
         self.pairs_recomputed += 1
         first, second = self._origin_sets[a], self._origin_sets[b]
         if self.searcher is None:

@@ -266,7 +266,7 @@ class Agent:
         # MAX_OWN_COMMITS of them; a replay's status read at this line missed 13 of 133).
         await asyncio.gather(*self._commits, return_exceptions=True)
         # Nothing of the flight is left to keep the CPU for: the map catches up at its full share.
-        self.map.build_share = 1.0
+        self.map.catch_up()
         health = self.camera.health
         log.info("camera source ended: %s after %d frames (%d dropped, %d unreadable); %d landmarks, "
                  "skipped %s; the frame loop waited %s", health.state, health.frames, health.dropped,

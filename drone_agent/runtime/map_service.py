@@ -17,8 +17,8 @@ from dataclasses import replace
 
 from drone_agent.mapping import MappingParams, Model
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import (MAP_SCHEME, LandmarkRow, MapResult, MapWorker, Matches, Pair, Setup,
-                                             Snapshot)
+from drone_agent.runtime.map_worker import (MAP_SCHEME, Cancelled, LandmarkRow, MapResult, MapWorker, Matches, Pair,
+                                             Setup, Snapshot)
 from protocol import codec, models
 
 log = logging.getLogger(__name__)
@@ -118,6 +118,7 @@ class MapService:
         self.latest: MapResult | None = None
         self.builds = 0
         self.build_cpu_s = 0.0  # the worker's CPU over every build
+        self.cancelled = 0  # builds cancelled by catch_up()
         self.worker: MapWorker | None = None
         self._pending: list[LandmarkRow] = []
         self._pending_hints: list[PairHint] = []
@@ -132,6 +133,19 @@ class MapService:
         self._wanted = asyncio.Event()
         self._sealed: bytes | None = None  # the latest snapshot as served
         self._too_large_logged = False
+
+    def catch_up(self) -> None:
+        """Nothing else needs the CPU now (the camera has ended): build at a full share, and cancel the
+        build under way if landmarks wait, so that the next takes them all in.
+
+        At 50 drones on 2 cores the map worker gets almost no CPU in flight: the build started
+        there ends only once the flights do, on a fifth of the landmarks held by then, costing CPU
+        every drone's search needs at that moment (~0.18 CPU-s a drone).
+        """
+        self.build_share = 1.0
+        if self._pending and self._running and self.worker is not None and self.worker.cancel():
+            log.info("map: the build under way is cancelled for the %d landmarks that came during it",
+                     len(self._pending))
 
     @property
     def busy(self) -> bool:
@@ -179,8 +193,12 @@ class MapService:
                     result = await self.worker.build(batch, hints)
                 finally:
                     self._running = False
-                self.builds += 1
                 self.build_cpu_s += result.build_cpu_s
+                if isinstance(result, Cancelled):  # by catch_up(): its batch is in the worker, the next goes on
+                    self.cancelled += 1
+                    self._wanted.set()
+                    continue
+                self.builds += 1
                 if result.deferred:  # assembled once its findings are back as own hints, or when none came
                     self._last_hint_at = time.monotonic()
                     self._coming_back = set(result.findings) if self._on_hint is not None else set()
@@ -195,7 +213,8 @@ class MapService:
                 await _sleep_unless(stop, max(self.min_interval_s, idle))
         finally:
             await self.worker.close()
-            log.info("map: %d builds, %.1f CPU-s in the worker", self.builds, self.build_cpu_s)
+            log.info("map: %d builds (%d cancelled), %.1f CPU-s in the worker", self.builds, self.cancelled,
+                     self.build_cpu_s)
 
     def _served(self, result: MapResult, key: bytes) -> MapResult:
         """The result with its snapshot sealed (a new one if it came with rows, else the one served)."""

@@ -7,7 +7,8 @@ the time for 8 % of the CPU). In its own process it takes only the CPU the OS gi
 multi-core drone it builds on another core.
 
 `python -m drone_agent.runtime.map_worker` reads requests on stdin and answers on stdout, each a
-pickle framed by its 8-byte length: first the setup, then one build per (landmarks, hints) batch.
+pickle framed by its 8-byte length: first the setup, then one build per (landmarks, hints) batch; a
+CANCEL sent while a build runs stops its search between two pairs.
 Only the agent that started it talks to it, through `MapWorker`. It speaks no protocol: it gets plain
 rows and returns plain rows, and the agent seals the snapshots (runtime/map_service.py). Without the
 pydantic models the worker starts 11 MB smaller (48 -> 37 MB RSS after its imports), and it holds no key.
@@ -20,11 +21,12 @@ import logging
 import math
 import os
 import pickle
+import select
 import signal
 import struct
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import IO, BinaryIO
 
@@ -32,6 +34,7 @@ import numpy as np
 
 from drone_agent.mapping import GlobalMap, GlobalMapBuilder, MapLandmark, MappingParams, Model, PairStats
 from drone_agent.mapping.frame_graph import OriginFrame
+from drone_agent.mapping.global_map import SearchStopped
 from drone_agent.mapping.hints import PairHint
 from drone_agent.mapping.landmark import HISTOGRAM_BINS, landmark_batch
 from drone_agent.runtime.logging_setup import configure_logging
@@ -49,6 +52,7 @@ FRAME_HEADER = struct.Struct(">Q")
 # for an unprivileged process (/proc/sys/fs/pipe-max-size).
 PIPE_BYTES = 1 << 20
 WRITE_SLICE_BYTES = 1 << 18
+CANCEL = "cancel"  # the agent's request to stop the build under way
 Pair = tuple[str, str]
 Matches = tuple[tuple[int, int], ...]
 # A descriptor as the worker needs it: (origin, seq, position, sigma, scheme, histogram). Plain tuples
@@ -88,6 +92,13 @@ class MapResult:
     # again once they come back (until then, one assembled now would be rebuilt at once).
     deferred: bool = False
     snapshot: bytes | None = None  # the snapshot sealed for the wire by MapService; None if over the cap
+
+
+@dataclass(frozen=True)
+class Cancelled:
+    """The reply for a build stopped by a CANCEL, and the CPU it took."""
+
+    build_cpu_s: float
 
 
 def worth_publishing(previous: Matches | None, found: Matches) -> bool:
@@ -175,8 +186,10 @@ class MapBuilding:
         """The global map builder this worker feeds (benchmarks read its counters)."""
         return self._builder
 
-    def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint]) -> MapResult:
-        """Take a batch in and rebuild."""
+    def build(self, rows: Sequence[LandmarkRow], hints: Sequence[PairHint],
+              should_stop: Callable[[], bool] | None = None) -> MapResult:
+        """Take a batch in and rebuild; SearchStopped if `should_stop` says so during the search (the
+        batch is kept: the next build goes on from there)."""
         started, started_cpu = time.perf_counter(), time.process_time()
         mapped, sigma_changed = [], False
         for row in rows:
@@ -193,7 +206,7 @@ class MapBuilding:
         self._held += self._builder.add(to_map_landmarks(mapped))
         self._builder.add_hints(hints)
         self._published.update((hint.pair, hint.matches) for hint in hints if hint.publisher == self.setup.agent)
-        self._builder.search()
+        self._builder.search(should_stop)
         news = {pair: found for pair, found in self._builder.findings(self.setup.max_hint_matches).items()
                 if worth_publishing(self._published.get(pair), found)}
         self._published.update(news)
@@ -220,13 +233,37 @@ def frame(obj: object) -> tuple[bytes, bytes]:
     return FRAME_HEADER.pack(len(body)), body
 
 
-def read_frame(stream: BinaryIO) -> object | None:
-    """The next message from a blocking stream; None at a clean end of stream."""
-    header = stream.read(FRAME_HEADER.size)
-    if len(header) < FRAME_HEADER.size:
-        return None
-    (size,) = FRAME_HEADER.unpack(header)
-    return pickle.loads(stream.read(size))
+class Requests:
+    """The worker's end of the request pipe, read without read-ahead: between pairs a build can ask
+    whether a message waits (only a cancel can come while the agent waits for a result)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def waiting(self) -> bool:
+        """True if a message (or the end of the stream) is there to read."""
+        return bool(select.select([self.fd], [], [], 0)[0])
+
+    def read_frame(self) -> object | None:
+        """The next message; None at a clean end of stream."""
+        header = self._read_exactly(FRAME_HEADER.size)
+        if header is None:
+            return None
+        (size,) = FRAME_HEADER.unpack(header)
+        body = self._read_exactly(size)
+        if body is None:
+            raise EOFError("map worker: the request pipe ended inside a message")
+        return pickle.loads(body)
+
+    def _read_exactly(self, size: int) -> bytes | None:
+        parts, left = [], size
+        while left:
+            part = os.read(self.fd, min(left, PIPE_BYTES))
+            if not part:
+                return None
+            parts.append(part)
+            left -= len(part)
+        return b"".join(parts)
 
 
 def widen_pipe(pipe: IO[bytes] | None) -> None:
@@ -239,15 +276,26 @@ def widen_pipe(pipe: IO[bytes] | None) -> None:
         pass
 
 
-def serve(requests: BinaryIO, replies: BinaryIO) -> None:
-    """The worker's loop: the setup, then a result for every batch, until the agent closes the pipe."""
-    setup = read_frame(requests)
+def serve(requests: Requests, replies: BinaryIO) -> None:
+    """The worker's loop: the setup, then a result for every batch, until the agent closes the pipe.
+
+    A CANCEL that comes during a build stops its search (the reply is Cancelled; what it took in and
+    the pairs it finished are kept); one that comes after the build ended is read and dropped.
+    """
+    setup = requests.read_frame()
     if not isinstance(setup, Setup):
         raise SystemExit("map worker: the first message must be the setup")
     building = MapBuilding(setup)
-    while (request := read_frame(requests)) is not None:
+    while (request := requests.read_frame()) is not None:
+        if request == CANCEL:
+            continue
         rows, hints = request  # type: ignore[misc]
-        replies.writelines(frame(building.build(rows, hints)))
+        started_cpu = time.process_time()
+        try:
+            reply: MapResult | Cancelled = building.build(rows, hints, requests.waiting)
+        except SearchStopped:
+            reply = Cancelled(time.process_time() - started_cpu)
+        replies.writelines(frame(reply))
         replies.flush()
 
 
@@ -265,7 +313,7 @@ def main() -> None:
     widen_pipe(replies)  # the agent widens the other way: it writes first
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
     try:
-        serve(sys.stdin.buffer, replies)
+        serve(Requests(sys.stdin.fileno()), replies)
     except BrokenPipeError:  # the agent is gone
         pass
 
@@ -285,6 +333,8 @@ class MapWorker:
         self._process: asyncio.subprocess.Process | None = None
         self._sent_rows: list[LandmarkRow] = []
         self._sent_hints: list[PairHint] = []
+        self._awaiting = False  # a request is sent whole and its result not read yet
+        self._cancel_asked = False
 
     @property
     def pid(self) -> int | None:
@@ -295,8 +345,24 @@ class MapWorker:
         if self._process is None:
             await self._start()
 
-    async def build(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
-        """Send a batch and wait for its build; a dead worker is replaced and refilled once."""
+    @property
+    def cancel_possible(self) -> bool:
+        """A request is sent whole, its result not read yet, and no cancel asked for it."""
+        return self._awaiting and not self._cancel_asked
+
+    def cancel(self) -> bool:
+        """Ask the worker to stop the build it is on (its batch stays taken in): the build then answers
+        Cancelled. False if no build is waiting for its result, or it was asked already."""
+        process = self._process
+        if not self.cancel_possible or process is None or process.stdin is None:
+            return False
+        self._cancel_asked = True
+        process.stdin.writelines(frame(CANCEL))  # small: the pipe takes it whole, no drain to wait for
+        return True
+
+    async def build(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult | Cancelled:
+        """Send a batch and wait for its build (or its cancellation); a dead worker is replaced and
+        refilled once."""
         self._sent_rows.extend(rows)
         self._sent_hints.extend(hints)
         if self._process is None:
@@ -346,13 +412,17 @@ class MapWorker:
             stdin.write(view[start:start + WRITE_SLICE_BYTES])
             await stdin.drain()
 
-    async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult:
+    async def _ask(self, rows: list[LandmarkRow], hints: list[PairHint]) -> MapResult | Cancelled:
         process = self._process
         assert process is not None and process.stdin is not None and process.stdout is not None
         await self._send((rows, hints))
-        (size,) = FRAME_HEADER.unpack(await process.stdout.readexactly(FRAME_HEADER.size))
-        result = pickle.loads(await process.stdout.readexactly(size))
-        assert isinstance(result, MapResult)
+        self._awaiting, self._cancel_asked = True, False
+        try:
+            (size,) = FRAME_HEADER.unpack(await process.stdout.readexactly(FRAME_HEADER.size))
+            result = pickle.loads(await process.stdout.readexactly(size))
+        finally:
+            self._awaiting = False
+        assert isinstance(result, (MapResult, Cancelled))
         return result
 
     async def _reap(self) -> int | None:
