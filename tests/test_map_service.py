@@ -368,6 +368,34 @@ def test_hints_that_come_in_a_burst_are_built_once_after_it_and_a_landmark_is_no
     assert (during, after, prompt) == (1, 2, 1)
 
 
+def test_once_landed_landmarks_that_trickle_in_are_built_once_after_them_in_flight_at_once() -> None:
+    async def scenario() -> tuple[int, int, int, int]:
+        landmarks = [descriptor(lm) for lm in strip_landmarks()]
+        results: list[MapResult] = []
+        service = MapService("o2", SWARM, MappingParams(), 0.01, 1.0, results.append,
+                             hint_quiet_s=3.0, hint_wait_s=30.0)
+        stop, run, deadline = await built_once(service, landmarks[:-12], results)
+        loop = asyncio.get_running_loop()
+        service.add(landmarks[-12])  # in flight: built at once
+        while service.builds < 2 and loop.time() < deadline:
+            await asyncio.sleep(0.01)
+        in_flight = service.builds
+        service.catch_up()
+        for landmark in landmarks[-11:]:  # a landmark every 0.1 s: never 3 s of quiet until the last
+            service.add(landmark)
+            await asyncio.sleep(0.1)
+        during_trickle = service.builds
+        while (not results or results[-1].landmarks < len(landmarks)) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        stop.set()
+        await run
+        return in_flight, during_trickle, service.builds, results[-1].landmarks
+
+    in_flight, during, builds, held = asyncio.run(scenario())
+    assert (in_flight, during) == (2, 2)
+    assert builds == 3 and held == len(strip_landmarks())  # one build after the trickle, with every landmark
+
+
 def eight_strips() -> list[models.LandmarkDescriptor]:
     """Eight origins over overlapping strips of one world: o0's search has seven pairs to go through."""
     rng = np.random.default_rng(8)

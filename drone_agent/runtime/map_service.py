@@ -45,7 +45,10 @@ WEAK_YAW_SIGMA_DEG = 1.5
 # Once the flights end, the drones' hints come over tens of seconds, in bursts as each one finishes its
 # search, and a rebuild for a few of them costs as much as for all (the frames are placed and the
 # landmarks fused again). A build that only hints wait for starts once none came for HINT_QUIET_S, or
-# HINT_WAIT_S after it could have started.
+# HINT_WAIT_S after it could have started. Once the agent has landed, so does one that landmarks wait
+# for: the others' last landmarks come over the seconds their flights end apart (6-8 s at 50 drones),
+# and a search begun on part of them was done again whole. At 50 drones (one run each), post-flight
+# worker CPU 69 -> 49 CPU-s, builds that assembled a map 106 -> 54, convergence 44 -> 33 s.
 HINT_QUIET_S = 1.0
 HINT_WAIT_S = 5.0
 
@@ -126,6 +129,8 @@ class MapService:
         self._hint_quiet_s = hint_quiet_s
         self._hint_wait_s = hint_wait_s
         self._last_hint_at = -float("inf")  # time.monotonic() of the latest hint queued
+        self._last_landmark_at = -float("inf")  # and of the latest landmark
+        self._landed = False  # catch_up() was called: the camera has ended
         self._coming_back: set[Pair] = set()  # findings of a build that only searched, not back as own hints yet
         self._arrived = asyncio.Event()  # a landmark, or the last of those findings: a settling wait looks again
         self._running = False
@@ -135,14 +140,16 @@ class MapService:
         self._too_large_logged = False
 
     def catch_up(self) -> None:
-        """Nothing else needs the CPU now (the camera has ended): build at a full share, and cancel the
-        build under way if landmarks wait, so that the next takes them all in.
+        """Nothing else needs the CPU now (the camera has ended): build at a full share, landmarks once
+        they settle (see HINT_QUIET_S), and cancel the build under way if landmarks wait, so that the
+        next takes them all in.
 
         At 50 drones on 2 cores the map worker gets almost no CPU in flight: the build started
         there ends only once the flights do, on a fifth of the landmarks held by then, costing CPU
         every drone's search needs at that moment (~0.18 CPU-s a drone).
         """
         self.build_share = 1.0
+        self._landed = True
         if self._pending and self._running and self.worker is not None and self.worker.cancel():
             log.info("map: the build under way is cancelled for the %d landmarks that came during it",
                      len(self._pending))
@@ -155,6 +162,7 @@ class MapService:
     def add(self, descriptor: models.LandmarkDescriptor) -> None:
         """Queue one held descriptor for the next build (converted in the worker: the loop only routes)."""
         self._pending.append(landmark_row(descriptor))
+        self._last_landmark_at = time.monotonic()
         self._arrived.set()
         self._wanted.set()
 
@@ -182,7 +190,7 @@ class MapService:
             await self.worker.start()  # before the flight, while the machine has CPU for its imports
             while not stop.is_set():
                 await _wait_either(self._wanted, stop)
-                await self._let_hints_settle(stop)
+                await self._let_input_settle(stop)
                 if stop.is_set():
                     return
                 self._wanted.clear()
@@ -228,12 +236,18 @@ class MapService:
                     log.warning("map snapshot not served: %s", error)
         return replace(result, rows=None, snapshot=self._sealed)
 
-    async def _let_hints_settle(self, stop: asyncio.Event) -> None:
-        """While only hints wait, until none came for hint_quiet_s or hint_wait_s is over (see HINT_QUIET_S);
-        first, until the findings of a build that only searched are back as own hints."""
+    async def _let_input_settle(self, stop: asyncio.Event) -> None:
+        """Until what waits for the build has settled, or hint_wait_s is over (see HINT_QUIET_S). In flight
+        landmarks wait for nothing; once landed (catch_up), until none came for hint_quiet_s. Hints alone
+        wait until none came for hint_quiet_s, and first until the findings of a build that only searched
+        are back as own hints."""
         give_up = time.monotonic() + self._hint_wait_s
-        while not self._pending and not stop.is_set():
-            if self._coming_back:
+        while not stop.is_set():
+            if self._pending:
+                if not self._landed:
+                    return
+                wake = min(self._last_landmark_at + self._hint_quiet_s, give_up)
+            elif self._coming_back:
                 self._arrived.clear()
                 try:
                     await asyncio.wait_for(_wait_either(self._arrived, stop), max(0.0, give_up - time.monotonic()))
@@ -241,7 +255,8 @@ class MapService:
                     self._coming_back = set()  # not all came (a commit failed): build without them
                     return
                 continue
-            wake = min(self._last_hint_at + self._hint_quiet_s, give_up)
+            else:
+                wake = min(self._last_hint_at + self._hint_quiet_s, give_up)
             if time.monotonic() >= wake:
                 return
             await _sleep_unless(stop, wake - time.monotonic())
