@@ -426,6 +426,8 @@ class GlobalMapBuilder:
             self._dirty |= dirty
             self._hinted |= hinted
             raise
+        finally:
+            self._should_stop = _never
 
     def _search(self, dirty: set[str], hinted: set[tuple[str, str]]) -> None:
         names = sorted(self._origin_sets)

@@ -46,7 +46,7 @@ WEAK_YAW_SIGMA_DEG = 1.5
 # search, and a rebuild for a few of them costs as much as for all (the frames are placed and the
 # landmarks fused again). A build that only hints wait for starts once none came for HINT_QUIET_S, or
 # HINT_WAIT_S after it could have started. Once the agent has landed, so does one that landmarks wait
-# for: the others' last landmarks come over the seconds their flights end apart (6-8 s at 50 drones),
+# for: the others' last landmarks come over the seconds their flights end apart (6-10 s at 50 drones),
 # and a search begun on part of them was done again whole. At 50 drones (one run each), post-flight
 # worker CPU 69 -> 49 CPU-s, builds that assembled a map 106 -> 54, convergence 44 -> 33 s.
 HINT_QUIET_S = 1.0
