@@ -19,8 +19,9 @@ from drone_agent.mapping.landmark import MapLandmark
 from drone_agent.mapping.synthetic import observe, random_pose, random_world
 from drone_agent.runtime.map_service import MapResult, MapService, landmark_row, seal_snapshot, snapshot_message
 from drone_agent.mapping.hints import PairHint
-from drone_agent.runtime.map_worker import (CANCEL, FRAME_HEADER, PIPE_BYTES, Cancelled, MapBuilding, MapWorker, Requests, Setup, frame,
-                                           serve, to_map_landmark, to_map_landmarks, widen_pipe, worth_publishing)
+from drone_agent.runtime.map_worker import (CANCEL, FRAME_HEADER, PIPE_BYTES, Cancelled, MapBuilding, MapWorker,
+                                           Requests, Setup, frame, serve, to_map_landmark, to_map_landmarks,
+                                           widen_pipe, worth_publishing)
 from protocol import codec, models
 from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
@@ -408,7 +409,7 @@ def eight_strips() -> list[models.LandmarkDescriptor]:
 
 
 def test_catching_up_cancels_the_build_under_way_for_the_landmarks_that_came_during_it() -> None:
-    async def scenario() -> tuple[int, int, list[int]]:
+    async def scenario() -> tuple[int, list[int]]:
         landmarks = eight_strips()
         results: list[MapResult] = []
         service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append)
@@ -427,9 +428,9 @@ def test_catching_up_cancels_the_build_under_way_for_the_landmarks_that_came_dur
             await asyncio.sleep(0.05)
         stop.set()
         await run
-        return service.cancelled, service.builds, [result.landmarks for result in results]
+        return service.cancelled, [result.landmarks for result in results]
 
-    cancelled, builds, held = asyncio.run(scenario())
+    cancelled, held = asyncio.run(scenario())
     assert cancelled == 1
     assert held[-1] == len(eight_strips()) and all(count == held[-1] for count in held)  # none built short
 
