@@ -204,9 +204,14 @@ class MapService:
                 self.build_cpu_s += result.build_cpu_s
                 if isinstance(result, Cancelled):  # by catch_up(): its batch is in the worker, the next goes on
                     self.cancelled += 1
+                    log.debug("map build cancelled: %d landmarks and %d hints in, %.3f CPU-s", len(batch),
+                              len(hints), result.build_cpu_s)
                     self._wanted.set()
                     continue
                 self.builds += 1
+                log.debug("map build %d: %d landmarks and %d hints in, %.3f CPU-s over %.1f s, %s", self.builds,
+                          len(batch), len(hints), result.build_cpu_s, result.build_s,
+                          "searched only" if result.deferred else f"{len(result.aligned)} origins aligned")
                 if result.deferred:  # assembled once its findings are back as own hints, or when none came
                     self._last_hint_at = time.monotonic()
                     self._coming_back = set(result.findings) if self._on_hint is not None else set()
