@@ -48,8 +48,10 @@ WEAK_YAW_SIGMA_DEG = 1.5
 # HINT_WAIT_S after it could have started. Once the agent has landed, so does one that landmarks wait
 # for: the others' last landmarks come over the seconds their flights end apart (6-10 s at 50 drones),
 # and a search begun on part of them was done again whole. At 50 drones (one run each), post-flight
-# worker CPU 69 -> 49 CPU-s, builds that assembled a map 106 -> 54, convergence 44 -> 33 s.
-HINT_QUIET_S = 1.0
+# worker CPU 69 -> 49 CPU-s, builds that assembled a map 106 -> 54, convergence 44 -> 33 s. Both waits
+# are latency: 0.5 s of quiet against 1 s took 25 drones from 12.2 s (two runs) to 8.1-10.1 s (two),
+# and at 50 left convergence where it was (33.2 s) with 49 of the 50 agents assembling once (44-47 at 1 s).
+HINT_QUIET_S = 0.5
 HINT_WAIT_S = 5.0
 
 
