@@ -16,12 +16,14 @@ from protocol.models import MAX_HINT_MATCHES
 WINDOWS = [(0, 300), (200, 500), (400, 700), (100, 400)]
 
 
-def strip_landmarks(seed: int = 11) -> list[MapLandmark]:
-    """Four origins over overlapping strips of one world, 40 % of their histograms wrong."""
+def strip_landmarks(seed: int = 11, windows: Sequence[tuple[float, float]] = WINDOWS, places: int = 300,
+                    extent_m: tuple[float, float] = (1000.0, 250.0)) -> list[MapLandmark]:
+    """Origins o0, o1, ... over overlapping strips (north from, to) of one world, 40 % of their histograms
+    wrong: by default four."""
     rng = np.random.default_rng(seed)
-    world = random_world(rng, 300, (1000.0, 250.0))
+    world = random_world(rng, places, extent_m)
     landmarks: list[MapLandmark] = []
-    for k, (low, high) in enumerate(WINDOWS):
+    for k, (low, high) in enumerate(windows):
         inside = np.nonzero((world.positions[:, 0] >= low) & (world.positions[:, 0] < high))[0]
         landmarks += observe(world, f"o{k}", inside, random_pose(rng, 300.0), rng, 0.5, 0.4)
     return landmarks

@@ -16,7 +16,6 @@ import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.mapping.synthetic import observe, random_pose, random_world
 from drone_agent.runtime.map_service import MapResult, MapService, landmark_row, seal_snapshot, snapshot_message
 from drone_agent.mapping.hints import PairHint
 from drone_agent.runtime.map_worker import (CANCEL, FRAME_HEADER, PIPE_BYTES, Cancelled, MapBuilding, MapWorker,
@@ -27,6 +26,9 @@ from protocol.keys import map_key
 from test_global_map_hints import found_by, strip_landmarks
 
 BOUND_S = 60.0
+needs_wide_pipes = pytest.mark.skipif(not Path("/proc/sys/fs/pipe-max-size").exists()
+                                      or int(Path("/proc/sys/fs/pipe-max-size").read_text()) < PIPE_BYTES,
+                                      reason="needs Linux with pipes of PIPE_BYTES allowed")
 SWARM = "test"
 KEY = bytes(range(32))
 
@@ -256,9 +258,7 @@ def pipe_bytes(path: str) -> int:
         os.close(fd)
 
 
-@pytest.mark.skipif(not Path("/proc/sys/fs/pipe-max-size").exists()
-                    or int(Path("/proc/sys/fs/pipe-max-size").read_text()) < PIPE_BYTES,
-                    reason="needs Linux with pipes of PIPE_BYTES allowed")
+@needs_wide_pipes
 def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
     """A batch of MBs crosses in a few turns of both processes, not in one turn per 64 KiB."""
     async def scenario() -> dict[str, int]:
@@ -277,9 +277,7 @@ def test_both_pipes_to_the_map_worker_hold_a_mebibyte() -> None:
     assert set(sizes.values()) == {PIPE_BYTES}
 
 
-@pytest.mark.skipif(not Path("/proc/sys/fs/pipe-max-size").exists()
-                    or int(Path("/proc/sys/fs/pipe-max-size").read_text()) < PIPE_BYTES,
-                    reason="needs Linux with pipes of PIPE_BYTES allowed")
+@needs_wide_pipes
 def test_a_cancel_stops_the_build_under_way_and_one_after_it_is_dropped() -> None:
     """The worker's loop in a thread, over real pipes, spoken to as the agent does. A cancel already
     waiting when the first build searches stops it; the next build goes on from what it took in; a
@@ -399,13 +397,8 @@ def test_once_landed_landmarks_that_trickle_in_are_built_once_after_them_in_flig
 
 def eight_strips() -> list[models.LandmarkDescriptor]:
     """Eight origins over overlapping strips of one world: o0's search has seven pairs to go through."""
-    rng = np.random.default_rng(8)
-    world = random_world(rng, 800, (2000.0, 250.0))
-    landmarks = []
-    for k in range(8):
-        inside = np.nonzero(np.abs(world.positions[:, 0] - 250.0 * k) < 200.0)[0]
-        landmarks += observe(world, f"o{k}", inside, random_pose(rng, 300.0), rng, 0.5, 0.4)
-    return [descriptor(lm) for lm in landmarks]
+    windows = [(250.0 * k - 200.0, 250.0 * k + 200.0) for k in range(8)]
+    return [descriptor(lm) for lm in strip_landmarks(8, windows, 800, (2000.0, 250.0))]
 
 
 def test_catching_up_cancels_the_build_under_way_for_the_landmarks_that_came_during_it() -> None:
