@@ -249,6 +249,24 @@ def test_the_map_worker_ignores_signals_and_ends_when_its_agent_closes_it() -> N
         os.kill(pid, 0)  # closed and reaped
 
 
+def test_the_map_worker_builds_the_same_map_without_openssl_loaded() -> None:
+    """Its BLAKE2 digests are hashlib's own whichever backend the agent has; libcrypto stays out of it."""
+    rows = [landmark_row(descriptor(lm)) for lm in strip_landmarks()]
+    setup = Setup("o0", MappingParams(), models.MAX_HINT_MATCHES)
+
+    async def scenario() -> tuple[str, str]:
+        worker = MapWorker(setup)
+        built = await worker.build(rows, [])
+        assert worker.pid is not None
+        mapped = Path(f"/proc/{worker.pid}/maps").read_text()
+        await worker.close()
+        return built.digest, mapped
+
+    digest, mapped = asyncio.run(scenario())
+    assert digest == MapBuilding(setup).build(rows, []).digest
+    assert "libcrypto" not in mapped and "libssl" not in mapped
+
+
 def pipe_bytes(path: str) -> int:
     """The capacity of the pipe at `path` (a /proc fd link), through a reader of our own that reads nothing."""
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)

@@ -6,12 +6,13 @@ held the lock, and the loop waited (py-spy --gil at 50 drones: the map thread he
 the time for 8 % of the CPU). In its own process it takes only the CPU the OS gives it, and on a
 multi-core drone it builds on another core.
 
-`python -m drone_agent.runtime.map_worker` reads requests on stdin and answers on stdout, each a
-pickle framed by its 8-byte length: first the setup, then one build per (landmarks, hints) batch; a
-CANCEL sent while a build runs stops its search between two pairs.
+The worker process (`python -m drone_agent.runtime.map_process`) reads requests on stdin and answers
+on stdout, each a pickle framed by its 8-byte length: first the setup, then one build per (landmarks,
+hints) batch; a CANCEL sent while a build runs stops its search between two pairs.
 Only the agent that started it talks to it, through `MapWorker`. It speaks no protocol: it gets plain
 rows and returns plain rows, and the agent seals the snapshots (runtime/map_service.py). Without the
-pydantic models the worker starts 11 MB smaller (48 -> 37 MB RSS after its imports), and it holds no key.
+pydantic models the worker starts 11 MB smaller, without OpenSSL (runtime/map_process.py) 5 MB more
+(48 -> 32 MB RSS after its imports), and it holds no key.
 """
 from __future__ import annotations
 
@@ -394,7 +395,7 @@ class MapWorker:
 
     async def _start(self) -> None:
         self._process = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "drone_agent.runtime.map_worker",
+            sys.executable, "-m", "drone_agent.runtime.map_process",
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
         assert self._process.stdin is not None
         widen_pipe(self._process.stdin.transport.get_extra_info("pipe"))
@@ -433,8 +434,3 @@ class MapWorker:
             process.kill()
         return await process.wait()
 
-
-if __name__ == "__main__":
-    # Run as the package module, not as __main__: pickles name their classes by module.
-    from drone_agent.runtime import map_worker
-    map_worker.main()
