@@ -1,4 +1,4 @@
-"""The renderer's fast path (a view of the memmap, a replicated border inside the world) changes no pixel."""
+"""The renderer's fast path (a window of the world's strips, a replicated border inside it) changes no pixel."""
 from __future__ import annotations
 
 import math
@@ -11,7 +11,7 @@ import pytest
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import WINDOW_PAD_PX, Camera, ground_to_image_homography, pixel_to_ground, render
 from tools.swarm_sim.routes import assign_routes
-from tools.swarm_sim.world import OUTSIDE_COLOUR, WorldInfo, open_world, world_info_for, write_world
+from tools.swarm_sim.world import OUTSIDE_COLOUR, World, WorldInfo, open_world, world_info_for, write_world
 
 
 @pytest.fixture(scope="module")
@@ -19,9 +19,9 @@ def world_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_world(tmp_path_factory.mktemp("world") / "world.npy", world_info_for(area_layout(2), seed=5))
 
 
-def reference_render(world: np.ndarray, info: WorldInfo, camera: Camera, position: np.ndarray, roll: float,
+def reference_render(world: World, info: WorldInfo, camera: Camera, position: np.ndarray, roll: float,
                      pitch: float, yaw: float) -> np.ndarray:
-    """The plain way: copy the clipped window out of the world, warp it with a constant soil-coloured border."""
+    """The plain way: cut the clipped window out of the whole image, warp it with a constant soil-coloured border."""
     corners = np.array([[0, 0], [camera.width - 1, 0], [camera.width - 1, camera.height - 1],
                         [0, camera.height - 1]], dtype=np.float64)
     footprint = info.world_to_pixel(pixel_to_ground(camera, position, roll, pitch, yaw, corners))
@@ -31,7 +31,7 @@ def reference_render(world: np.ndarray, info: WorldInfo, camera: Camera, positio
     r1 = min(info.height_px, math.ceil(footprint[:, 1].max()) + WINDOW_PAD_PX + 1)
     if c1 <= c0 or r1 <= r0:
         return np.full((camera.height, camera.width, 3), OUTSIDE_COLOUR, np.uint8)
-    window = np.ascontiguousarray(world[r0:r1, c0:c1])
+    window = np.ascontiguousarray(world.image()[r0:r1, c0:c1])
     to_ground = np.linalg.inv(info.ground_to_pixel_matrix()) @ np.array([[1.0, 0, c0], [0, 1.0, r0], [0, 0, 1.0]])
     homography = ground_to_image_homography(camera, position, roll, pitch, yaw) @ to_ground
     return cv2.warpPerspective(window, homography, (camera.width, camera.height), flags=cv2.INTER_LINEAR,

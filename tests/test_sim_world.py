@@ -15,8 +15,8 @@ from tools.swarm_sim.layout import AreaLayout, DroneArea, area_layout
 from tools.swarm_sim.render import Camera, pixel_to_ground, project_ground, render
 from tools.swarm_sim.routes import (assign_routes, attitude_for_acceleration, lawnmower_waypoints, perimeter_lap,
                                     random_waypoints, route_through)
-from tools.swarm_sim.world import (OUTSIDE_COLOUR, WorldInfo, generate_world, open_world, sidecar_path,
-                                   world_info_for, write_world)
+from tools.swarm_sim.world import (OUTSIDE_COLOUR, STRIP_PX, World, WorldInfo, generate_world, open_world,
+                                   sidecar_path, world_info_for, write_world)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def test_world_is_deterministic_for_a_seed_and_differs_across_seeds() -> None:
 
 def test_world_has_several_dominant_colours_and_the_promised_objects(world_file: Path) -> None:
     image, _ = open_world(world_file)
-    small = cv2.resize(np.asarray(image), (680, 680), interpolation=cv2.INTER_AREA).reshape(-1, 3).astype(int)
+    small = cv2.resize(image.image(), (680, 680), interpolation=cv2.INTER_AREA).reshape(-1, 3).astype(int)
     coarse = small // 64
     shares = np.bincount(coarse[:, 0] * 16 + coarse[:, 1] * 4 + coarse[:, 2], minlength=64) / len(coarse)
     assert (shares >= 0.01).sum() >= 5, "expected several distinct dominant colours"
@@ -63,7 +63,7 @@ def test_world_has_several_dominant_colours_and_the_promised_objects(world_file:
 
 def test_colour_histograms_of_distinct_ground_are_often_alike(world_file: Path) -> None:
     image, info = open_world(world_file)
-    tiles = [image[r:r + 360, c:c + 480] for r in range(0, info.height_px - 360, 360)
+    tiles = [image.window(r, r + 360, c, c + 480) for r in range(0, info.height_px - 360, 360)
              for c in range(0, info.width_px - 480, 480)]
     corr = _unit_histograms(tiles) @ _unit_histograms(tiles).T
     pairs = corr[np.triu_indices(len(tiles), 1)]
@@ -75,11 +75,29 @@ def test_colour_histograms_of_distinct_ground_are_often_alike(world_file: Path) 
 
 def test_world_opens_as_a_read_only_memmap_with_its_sidecar(world_file: Path) -> None:
     image, info = open_world(world_file)
-    assert isinstance(image, np.memmap) and not image.flags.writeable
+    assert isinstance(image.strips, np.memmap) and not image.strips.flags.writeable
     with pytest.raises(ValueError):
-        image[0, 0, 0] = 1
+        image.strips[0, 0, 0, 0] = 1
     assert info == WorldInfo(0.25, image.shape[1], image.shape[0], 11)
     assert info.extent_east_m == pytest.approx(image.shape[1] * 0.25)
+
+
+def test_the_world_file_holds_the_generated_image_and_windows_across_strips_read_it_back(tmp_path: Path) -> None:
+    info = world_info_for(area_layout(1, cell_m=60.0, margin_m=20.0), seed=5)
+    assert info.width_px % STRIP_PX != 0  # a last strip only partly used
+    world, _ = open_world(write_world(tmp_path / "w.npy", info))
+    image = generate_world(info)
+    assert world.shape == image.shape and np.array_equal(world.image(), image)
+    h, w = image.shape[:2]
+    for r0, r1, c0, c1 in ((0, 1, 0, 1), (10, 200, 100, 300), (5, 9, STRIP_PX - 1, STRIP_PX + 1),
+                           (0, h, w - 3, w), (50, 60, 2 * STRIP_PX, 3 * STRIP_PX), (0, h, 0, w)):
+        window = world.window(r0, r1, c0, c1)
+        assert window.flags.c_contiguous and np.array_equal(window, image[r0:r1, c0:c1]), (r0, r1, c0, c1)
+    assert np.array_equal(World.from_image(image).image(), image)
+    for outside in ((0, 10, w - 5, w + 1), (5, 5, 0, 10), (-1, 3, 0, 10)):
+        with pytest.raises(ValueError, match="not inside"):
+            world.window(*outside)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.json", "w.npy"]  # no temporary file left
 
 
 def test_oversized_worlds_are_refused_and_failed_writes_leave_no_files(tmp_path: Path) -> None:
@@ -175,14 +193,14 @@ def test_layout_is_one_connected_patch_for_every_fleet_size() -> None:
 
 # --- camera --------------------------------------------------------------------------------------
 
-def _marker_world(mark_ne: tuple[float, float]) -> tuple[np.ndarray, WorldInfo]:
+def _marker_world(mark_ne: tuple[float, float]) -> tuple[World, WorldInfo]:
     """A plain grey ground (400 m square at 0.25 m/px) with one red disc of 0.75 m radius at mark_ne."""
     info = WorldInfo(0.25, 1600, 1600, 0)
     world = np.full((1600, 1600, 3), 120, np.uint8)
     col, row = info.world_to_pixel(np.array(mark_ne))
     cv2.circle(world, (int(round(col * 16)), int(round(row * 16))), 3 * 16, (0, 0, 255), -1, cv2.LINE_AA,
                shift=4)
-    return world, info
+    return World.from_image(world), info
 
 
 def _red_centroid(frame: np.ndarray) -> np.ndarray:
@@ -411,7 +429,7 @@ def test_sim_camera_paces_frames_on_its_clock_and_renders_the_route(world_file: 
     route = assign_routes(area_layout(4), seed=11, duration_s=60.0)[0]
     cam = SimCamera(world_file, route, Camera.from_hfov(160, 120), clock=lambda: float(next(ticks)),
                     boot_time=990.0)
-    assert isinstance(cam.world, np.memmap) and not cam.world.flags.writeable
+    assert isinstance(cam.world.strips, np.memmap) and not cam.world.strips.flags.writeable
     stop = threading.Event()
     shots = []
     for image, t in cam.frames(fps=10.0, stop=stop):

@@ -4,7 +4,8 @@ Prints ms per rendered frame against a plain 640x480 BGR copy measured in the sa
 simulated camera frame (true pose, render, exposure gain) and its share of a core at the scenario's
 frame rate, the cost of one true pose (what each telemetry tick pays), the anonymous memory
 before/after rendering from the memmap (it stays flat: the world is shared page cache, never copied),
-and one fake autopilot's CPU per second at the scenario's telemetry rate against the bare cost of
+the world file's pages one render maps in strips against the same window of a row-major copy, and
+one fake autopilot's CPU per second at the scenario's telemetry rate against the bare cost of
 packing and sending MAVLink.
     PYTHONPATH=. .venv/bin/python tools/bench_render.py --agents 50 --frames 300
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import mmap
 import socket
 import tempfile
 import threading
@@ -26,10 +28,10 @@ from tools.swarm_sim.autopilot import FakeAutopilot, StreamRates, TelemetryModel
 from tools.swarm_sim.camera import SimCamera
 from tools.swarm_sim.fleet import DronePlan, plan_fleet
 from tools.swarm_sim.layout import area_layout
-from tools.swarm_sim.render import Camera, render
-from tools.swarm_sim.routes import Route, assign_routes
+from tools.swarm_sim.render import Camera, ground_window, render
+from tools.swarm_sim.routes import Route, TruePose, assign_routes
 from tools.swarm_sim.scenario import Scenario
-from tools.swarm_sim.world import open_world, world_info_for, write_world
+from tools.swarm_sim.world import World, WorldInfo, open_world, world_info_for, write_world
 
 
 def _anon_rss_mib() -> float:
@@ -41,6 +43,35 @@ def _anon_rss_mib() -> float:
     except OSError:
         pass
     return math.nan
+
+
+def _mapped_mib(path: Path) -> float:
+    """This process's resident pages of the file at `path` (MiB), from /proc/self/smaps."""
+    resident, inside = 0, False
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        fields = line.split()
+        if fields and "-" in fields[0] and not fields[0].endswith(":"):
+            inside = fields[-1] == str(path)
+        elif inside and fields[0] == "Rss:":
+            resident += int(fields[1])
+    return resident / 1024.0
+
+
+def _pages_per_render(world: World, info: WorldInfo, world_path: Path, camera: Camera, poses: list[TruePose],
+                      rows_path: Path) -> tuple[float, float]:
+    """Mean MiB of the world file one render maps: (the strips, the same window of a row-major copy)."""
+    np.save(rows_path, world.image())
+    rows = np.load(rows_path, mmap_mode="r")
+    strips_mib, rows_mib = [], []
+    for pose in poses[:20]:
+        world.release()
+        render(world, info, camera, pose.position, pose.roll, pose.pitch, pose.yaw)
+        strips_mib.append(_mapped_mib(world_path))
+        rows._mmap.madvise(mmap.MADV_DONTNEED)  # type: ignore[attr-defined]
+        c0, r0, c1, r1 = ground_window(info, camera, pose.position, pose.roll, pose.pitch, pose.yaw)[1]
+        np.ascontiguousarray(rows[r0:r1, c0:c1])  # what render read before the strips
+        rows_mib.append(_mapped_mib(rows_path))
+    return float(np.mean(strips_mib)), float(np.mean(rows_mib))
 
 
 def _per_call_ms(func: Callable[[int], object], repeats: int) -> float:
@@ -95,7 +126,7 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
         generation_s = time.perf_counter() - start
         world, info = open_world(path)
         print(f"world for {agents} drones: {info.width_px}x{info.height_px} px "
-              f"({info.extent_east_m:.0f} x {info.extent_north_m:.0f} m, {world.nbytes / 2**20:.0f} MiB) "
+              f"({info.extent_east_m:.0f} x {info.extent_north_m:.0f} m, {world.strips.nbytes / 2**20:.0f} MiB) "
               f"generated in {generation_s:.2f} s")
         camera = Camera.from_hfov(width, height, 70.0)
         route = assign_routes(layout, seed, duration_s=frames / 10.0 + 10.0)[0]
@@ -108,6 +139,7 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
                                                   poses[i].pitch, poses[i].yaw), frames)
         anon_after = _anon_rss_mib()
         frame_ms = _camera_frame_ms(path, route, camera, frames)
+        strips_mib, rows_mib = _pages_per_render(world, info, path, camera, poses, Path(tmp) / "rows.npy")
         pose_ms = _per_call_ms(lambda i: route.pose_at(i * 0.05), 2000)
     print(f"plain {width}x{height} copy: {copy_ms:.3f} ms/frame (baseline)")
     print(f"render {width}x{height} at {route.altitude_m:.0f} m: {render_ms:.2f} ms/frame "
@@ -117,6 +149,8 @@ def main(agents: int, frames: int, seed: int, width: int, height: int) -> None:
           f"at {fps:g} fps")
     print(f"true pose (route.pose_at): {pose_ms * 1e3:.0f} us/call")
     print(f"anonymous RSS before/after {frames} renders: {anon_before:.1f} / {anon_after:.1f} MiB")
+    print(f"world file mapped by one render: {strips_mib:.1f} MiB in strips, {rows_mib:.1f} MiB row-major "
+          f"(baseline; {rows_mib / max(strips_mib, 1e-9):.1f}x)")
     cpu_ms, sent, bare_us = _autopilot_cpu(plan_fleet(agents, seed, 60.0)[0], seconds=3.0, hz=hz)
     per_msg_us = cpu_ms * 3.0 * 1e3 / max(1, sent)
     print(f"fake autopilot at {hz:g} Hz: {cpu_ms:.1f} ms CPU per second ({sent} messages in 3 s, "

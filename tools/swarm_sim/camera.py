@@ -6,7 +6,6 @@ clock() - boot_time, the same convention as FakeAutopilot, so frames and telemet
 from __future__ import annotations
 
 import math
-import mmap
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -41,16 +40,6 @@ class SimCamera:
         self._rendered = 0
         self.skipped = 0  # frames not rendered because the agent could not have taken them
 
-    def _release_world_pages(self) -> None:
-        """Unmap the world pages this process touched (they stay in the shared page cache).
-
-        A real drone has no world in memory: without this, every ground tile the camera ever saw would
-        count in the agent's resident memory.
-        """
-        mapping = getattr(self.world, "_mmap", None)
-        if isinstance(mapping, mmap.mmap):
-            mapping.madvise(mmap.MADV_DONTNEED)
-
     def exposure_gain(self, route_t: float) -> float:
         """A slowly wandering auto-exposure gain (1 +- exposure_jitter): real frames of one place differ a little."""
         wave = math.sin(2 * math.pi * route_t / 17.0 + self._phases[0]) + math.sin(
@@ -61,7 +50,7 @@ class SimCamera:
         """The BGR frame at route time route_t, with the exposure gain of that instant."""
         self._rendered += 1
         if self._rendered % RELEASE_EVERY == 0:
-            self._release_world_pages()
+            self.world.release()
         pose = self.route.pose_at(route_t)
         frame = render(self.world, self.info, self.camera, pose.position, pose.roll, pose.pitch, pose.yaw)
         if self.exposure_jitter == 0.0:

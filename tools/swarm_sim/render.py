@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from tools.swarm_sim.frames import body_to_ned
-from tools.swarm_sim.world import OUTSIDE_COLOUR, WorldInfo
+from tools.swarm_sim.world import OUTSIDE_COLOUR, World, WorldInfo
 
 # Camera axes (OpenCV: x right, y down, z optical) in body FRD: x_cam = y_body, y_cam = -x_body, z_cam = z_body.
 CAMERA_FROM_BODY = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -77,10 +77,10 @@ def pixel_to_ground(camera: Camera, position_ned: np.ndarray, roll: float, pitch
     return c[:2] + rays_ned[..., :2] * scale[..., None]
 
 
-def render(world: np.ndarray, info: WorldInfo, camera: Camera, position_ned: np.ndarray, roll: float,
-           pitch: float, yaw: float) -> np.ndarray:
-    """The BGR frame the camera sees at the pose; ground beyond the world is a flat soil colour."""
-    h_ground = ground_to_image_homography(camera, position_ned, roll, pitch, yaw)
+def ground_window(info: WorldInfo, camera: Camera, position_ned: np.ndarray, roll: float, pitch: float,
+                  yaw: float) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]]:
+    """The world pixels a frame at the pose reads, (c0, r0, c1, r1): padded for the interpolation, and
+    that clipped to the world (empty, c1 <= c0 or r1 <= r0, when the camera sees none of it)."""
     corners = np.array([[0, 0], [camera.width - 1, 0], [camera.width - 1, camera.height - 1],
                         [0, camera.height - 1]], dtype=np.float64)
     footprint = info.world_to_pixel(pixel_to_ground(camera, position_ned, roll, pitch, yaw, corners))
@@ -88,17 +88,24 @@ def render(world: np.ndarray, info: WorldInfo, camera: Camera, position_ned: np.
               int(math.floor(footprint[:, 1].min())) - WINDOW_PAD_PX,
               int(math.ceil(footprint[:, 0].max())) + WINDOW_PAD_PX + 1,
               int(math.ceil(footprint[:, 1].max())) + WINDOW_PAD_PX + 1)
-    c0, r0 = max(0, wanted[0]), max(0, wanted[1])
-    c1, r1 = min(info.width_px, wanted[2]), min(info.height_px, wanted[3])
+    clipped = (max(0, wanted[0]), max(0, wanted[1]), min(info.width_px, wanted[2]), min(info.height_px, wanted[3]))
+    return wanted, clipped
+
+
+def render(world: World, info: WorldInfo, camera: Camera, position_ned: np.ndarray, roll: float,
+           pitch: float, yaw: float) -> np.ndarray:
+    """The BGR frame the camera sees at the pose; ground beyond the world is a flat soil colour."""
+    h_ground = ground_to_image_homography(camera, position_ned, roll, pitch, yaw)
+    wanted, (c0, r0, c1, r1) = ground_window(info, camera, position_ned, roll, pitch, yaw)
     if c1 <= c0 or r1 <= r0:
         return np.full((camera.height, camera.width, 3), OUTSIDE_COLOUR, np.uint8)
     window_to_ground = np.linalg.inv(info.ground_to_pixel_matrix()) @ np.array(
         [[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]])
-    # Warped straight from the memmap's view. A window the world did not clip holds every pixel the
-    # interpolation reads (the pad), so replicating its border changes nothing and is faster than the
-    # constant soil colour, which only ground beyond the world needs.
+    # A window the world did not clip holds every pixel the interpolation reads (the pad), so
+    # replicating its border changes nothing and is faster than the constant soil colour, which only
+    # ground beyond the world needs.
     inside = (c0, r0, c1, r1) == wanted
-    return cv2.warpPerspective(world[r0:r1, c0:c1], h_ground @ window_to_ground, (camera.width, camera.height),
-                               flags=cv2.INTER_LINEAR,
+    return cv2.warpPerspective(world.window(r0, r1, c0, c1), h_ground @ window_to_ground,
+                               (camera.width, camera.height), flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE if inside else cv2.BORDER_CONSTANT,
                                borderValue=OUTSIDE_COLOUR)

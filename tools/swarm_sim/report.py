@@ -202,7 +202,7 @@ def write_png(path: Path, world_path: Path, plans: list[DronePlan], duration_s: 
                 estimated_tracks[origin] = placed.apply(own)
         layers_kwargs["estimated_tracks"] = estimated_tracks
         layers_kwargs["estimated_origins"] = estimated_origins
-    return write_map_png(path, world, info, MapLayers(**layers_kwargs))
+    return write_map_png(path, world.image(), info, MapLayers(**layers_kwargs))
 
 
 def summary_table(report: Mapping[str, Any]) -> str:

@@ -1,12 +1,14 @@
 """A seeded textured ground (fields with crop rows, roads, roofs, ponds, trees, soil) in one shared .npy file.
 
 Generated once by the simulator, vectorised (numpy gathers per band of rows, cv2 drawing per object), then
-opened by every drone process with np.load(mmap_mode="r") so the page cache holds one copy for all.
+stored in vertical strips (`World`) and opened by every drone process with np.load(mmap_mode="r") so the
+page cache holds one copy for all.
 """
 from __future__ import annotations
 
 import json
 import math
+import mmap
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,6 +37,7 @@ DIKE_COLOUR = (105, 130, 135)
 TREE_COLOURS = [(40, 85, 50), (35, 75, 45), (50, 95, 60)]
 OUTSIDE_COLOUR = (100, 120, 135)
 BAND_ROWS = 1024
+STRIP_PX = 128  # columns per strip of the world file
 MAX_WORLD_BYTES = 4 * 2**30
 HAZE_GREY = 152.0
 HAZE = 0.3
@@ -75,6 +78,59 @@ class WorldInfo:
         """3x3 affine A with [col, row, 1] = A @ [north, east, 1]."""
         inv = 1.0 / self.metres_per_pixel
         return np.array([[0.0, inv, -0.5], [-inv, 0.0, self.height_px - 0.5], [0.0, 0.0, 1.0]])
+
+
+class World:
+    """The ground image as the drones read it: vertical strips of STRIP_PX columns, (strips, rows, STRIP_PX, 3).
+
+    Row-major, a frame's window (~550 rows by 440 columns at 640x480 from 90 m) made the kernel map every
+    row it crossed whole, since a page fault maps the 64 KiB around it: 10-14 MB of each drone's resident
+    memory for pixels it never read. A strip holds a window's rows of a few columns together.
+    """
+
+    def __init__(self, strips: np.ndarray, width_px: int) -> None:
+        if strips.ndim != 4 or strips.shape[2:] != (STRIP_PX, 3) or strips.shape[0] != math.ceil(width_px / STRIP_PX):
+            raise ValueError(f"world strips of shape {strips.shape} cannot hold {width_px} columns")
+        self.strips = strips
+        self.width_px = width_px
+        self.height_px = strips.shape[1]
+
+    @classmethod
+    def from_image(cls, image: np.ndarray) -> World:
+        """An in-memory world holding a copy of an (H, W, 3) image."""
+        strips = np.zeros((math.ceil(image.shape[1] / STRIP_PX), image.shape[0], STRIP_PX, 3), image.dtype)
+        _put_strips(strips, 0, image)
+        return cls(strips, image.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.height_px, self.width_px, 3
+
+    def window(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """Rows r0:r1 and columns c0:c1 of the image (inside it, not empty), one contiguous copy."""
+        if not (0 <= r0 < r1 <= self.height_px and 0 <= c0 < c1 <= self.width_px):
+            raise ValueError(f"window rows {r0}:{r1}, columns {c0}:{c1} is not inside a {self.shape} world")
+        first, last = c0 // STRIP_PX, (c1 - 1) // STRIP_PX
+        return np.concatenate([self.strips[s, r0:r1, max(0, c0 - s * STRIP_PX):min(STRIP_PX, c1 - s * STRIP_PX)]
+                               for s in range(first, last + 1)], axis=1)
+
+    def image(self) -> np.ndarray:
+        """The whole (H, W, 3) image, a copy."""
+        return self.window(0, self.height_px, 0, self.width_px)
+
+    def release(self) -> None:
+        """Unmap the file's pages this process touched (they stay in the shared page cache): a real drone
+        has no world in memory, and every strip the camera ever saw would count in the agent's."""
+        mapping = getattr(self.strips, "_mmap", None)
+        if isinstance(mapping, mmap.mmap):
+            mapping.madvise(mmap.MADV_DONTNEED)
+
+
+def _put_strips(strips: np.ndarray, r0: int, rows: np.ndarray) -> None:
+    """Write full-width image rows (n, W, 3) into rows r0:r0+n of every strip."""
+    padded = np.zeros((rows.shape[0], strips.shape[0] * STRIP_PX, 3), rows.dtype)
+    padded[:, :rows.shape[1]] = rows
+    strips[:, r0:r0 + rows.shape[0]] = padded.reshape(rows.shape[0], strips.shape[0], STRIP_PX, 3).transpose(1, 0, 2, 3)
 
 
 def world_info_for(layout: AreaLayout, seed: int, metres_per_pixel: float = 0.25) -> WorldInfo:
@@ -284,21 +340,27 @@ def _haze_and_grain(out: np.ndarray, rng: np.random.Generator) -> None:
 
 
 def write_world(path: Path, info: WorldInfo) -> Path:
-    """Generate the world straight into `path` (.npy) plus its JSON sidecar, each via a temporary file and an
-    atomic rename, so a reader never maps a half-written world."""
+    """Generate the world into `path` (.npy, in strips) plus its JSON sidecar, each via a temporary file and
+    an atomic rename, so a reader never maps a half-written world."""
     path = Path(path)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}.npy")
     tmp_sidecar = path.with_name(path.name + f".tmp{os.getpid()}.json")
+    tmp_image = path.with_name(path.name + f".tmp{os.getpid()}.rows.npy")
     try:
-        image = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
+        image = np.lib.format.open_memmap(tmp_image, mode="w+", dtype=np.uint8,
                                           shape=(info.height_px, info.width_px, 3))
-        _render_into(image, info)
-        image.flush()
-        del image
+        _render_into(image, info)  # cv2 draws on whole rows; the drones read strips
+        strips = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
+                                           shape=(math.ceil(info.width_px / STRIP_PX), info.height_px, STRIP_PX, 3))
+        for r0 in range(0, info.height_px, BAND_ROWS):
+            _put_strips(strips, r0, image[r0:r0 + BAND_ROWS])
+        strips.flush()
+        del image, strips
         tmp_sidecar.write_text(json.dumps(asdict(info), indent=2) + "\n")
         os.replace(tmp, path)
         os.replace(tmp_sidecar, sidecar_path(path))
     finally:
+        tmp_image.unlink(missing_ok=True)
         tmp.unlink(missing_ok=True)
         tmp_sidecar.unlink(missing_ok=True)
     return path
@@ -309,7 +371,7 @@ def sidecar_path(path: Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def open_world(path: Path) -> tuple[np.ndarray, WorldInfo]:
+def open_world(path: Path) -> tuple[World, WorldInfo]:
     """Map a world read-only (shared page cache, no copy) and read its sidecar; bad files raise ValueError."""
     path = Path(path)
     try:
@@ -319,10 +381,11 @@ def open_world(path: Path) -> tuple[np.ndarray, WorldInfo]:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"bad world sidecar for {path}: {exc}") from exc
     try:
-        image = np.load(path, mmap_mode="r", allow_pickle=False)
+        strips = np.load(path, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot map world image {path}: {exc}") from exc
-    if image.dtype != np.uint8 or image.shape != (info.height_px, info.width_px, 3):
-        raise ValueError(f"world image {path} is {image.dtype} {image.shape}, sidecar says "
-                         f"({info.height_px}, {info.width_px}, 3) uint8")
-    return image, info
+    expected = (math.ceil(info.width_px / STRIP_PX), info.height_px, STRIP_PX, 3)
+    if strips.dtype != np.uint8 or strips.shape != expected:
+        raise ValueError(f"world image {path} is {strips.dtype} {strips.shape}, sidecar says strips of "
+                         f"{expected} uint8")
+    return World(strips, info.width_px), info
