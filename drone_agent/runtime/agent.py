@@ -32,6 +32,7 @@ from drone_agent.perception.frames import Grid
 from drone_agent.runtime.camera_source import CameraHealth, CameraSource, Frame
 from drone_agent.runtime.config import AgentConfig
 from drone_agent.runtime.gossip_driver import GossipDriver
+from drone_agent.runtime.heap import trim_heap_forever
 from drone_agent.runtime.landmarks import LandmarkPipeline, Observation
 from drone_agent.runtime.map_service import MAP_SCHEME, MapResult, MapService, mapping_params
 from drone_agent.runtime.mavlink_source import LinkState, MavlinkSource
@@ -180,6 +181,7 @@ class Agent:
             asyncio.create_task(self.map.run(stop, self._key), name="map"),
             asyncio.create_task(self._flush_peers_forever(stop), name="state"),
             asyncio.create_task(keep_watchdog(self.notifier, stop), name="watchdog"),
+            asyncio.create_task(trim_heap_forever(stop), name="heap"),
         ]
         try:
             await stop.wait()
