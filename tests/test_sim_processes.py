@@ -24,6 +24,8 @@ def test_the_memory_watch_counts_a_drone_and_its_child_while_the_caller_goes_on(
                     break
                 time.sleep(0.05)
         assert drone.peak_rss_mb > HOLDS_MB and drone.peak_pss_mb > HOLDS_MB  # the child's block counts
+        assert drone.peak_worker_rss_mb > HOLDS_MB > drone.peak_agent_rss_mb  # and is the child's
+        assert drone.peak_rss_mb >= drone.peak_agent_rss_mb + drone.peak_worker_rss_mb - 1e-6
     finally:
         drone.kill()
     assert drone.exit_codes == [-9] and not drone.alive

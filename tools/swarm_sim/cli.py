@@ -276,6 +276,8 @@ def run_sim(scenario: Scenario, out: Path) -> int:
     facts = RunFacts(wall_s=wall, converged=converged, last_landmark_s=progress.last_landmark_at,
                      converged_s=progress.converged_at, cpu_s=facts_cpu,
                      peak_rss_mb={n: d.peak_rss_mb for n, d in drones.items() if n in honest},
+                     peak_agent_rss_mb={n: d.peak_agent_rss_mb for n, d in drones.items() if n in honest},
+                     peak_worker_rss_mb={n: d.peak_worker_rss_mb for n, d in drones.items() if n in honest},
                      peak_pss_mb={n: d.peak_pss_mb for n, d in drones.items() if n in honest})
     records = {name: read_own_records(run.agent_dir(name) / "state" / STATE_FILE_NAME) for name in honest}
     transforms = scored_transforms(out, plans, snapshot, scenario)

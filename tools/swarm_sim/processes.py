@@ -28,6 +28,8 @@ class DroneProcess:
     process: subprocess.Popen[bytes] | None = None
     earlier_cpu_s: float = 0.0
     peak_rss_mb: float = 0.0
+    peak_agent_rss_mb: float = 0.0  # the agent process alone
+    peak_worker_rss_mb: float = 0.0  # its children (the map worker) alone
     peak_pss_mb: float = 0.0  # the process's fair share of shared pages: what N agents really cost
     starts: int = 0
     exit_codes: list[int] = field(default_factory=list)
@@ -52,11 +54,14 @@ class DroneProcess:
 
     def sample(self) -> None:
         """Fold the current peak memory into the record: the sum of the drone's processes' own
-        high-water marks (VmHWM), and of their current PSS."""
+        high-water marks (VmHWM), the agent's and its children's apart, and their current PSS."""
         process = self.process  # the memory watch's thread reads it while the simulator may restart it
         if process is not None and process.poll() is None:
             pids = _tree(process.pid)
-            self.peak_rss_mb = max(self.peak_rss_mb, sum(_field_kb(f"/proc/{p}/status", "VmHWM") for p in pids) / 1024.0)
+            marks = [_field_kb(f"/proc/{p}/status", "VmHWM") / 1024.0 for p in pids]
+            self.peak_rss_mb = max(self.peak_rss_mb, sum(marks))
+            self.peak_agent_rss_mb = max(self.peak_agent_rss_mb, marks[0])
+            self.peak_worker_rss_mb = max(self.peak_worker_rss_mb, sum(marks[1:]))
             self.peak_pss_mb = max(self.peak_pss_mb,
                                    sum(_field_kb(f"/proc/{p}/smaps_rollup", "Pss") for p in pids) / 1024.0)
 

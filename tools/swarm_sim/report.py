@@ -34,6 +34,8 @@ class RunFacts:
     converged_s: float | None
     cpu_s: Mapping[str, float]
     peak_rss_mb: Mapping[str, float]
+    peak_agent_rss_mb: Mapping[str, float]  # the agent process alone
+    peak_worker_rss_mb: Mapping[str, float]  # its map worker alone
     peak_pss_mb: Mapping[str, float]
 
 
@@ -157,7 +159,8 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
             "bytes_in_by_kind": {kind.value: t.bytes_in for kind, t in sorted(status.traffic.items())},
             "ratio_to_minimum": gossip_in / minimum if minimum else None,
             "rejected": dict(status.rejected), "cpu_s": facts.cpu_s.get(name), "peak_rss_mb": facts.peak_rss_mb.get(name),
-            "peak_pss_mb": facts.peak_pss_mb.get(name),
+            "peak_agent_rss_mb": facts.peak_agent_rss_mb.get(name),
+            "peak_worker_rss_mb": facts.peak_worker_rss_mb.get(name), "peak_pss_mb": facts.peak_pss_mb.get(name),
         }
     ratios = [a["ratio_to_minimum"] for a in agents.values() if a["ratio_to_minimum"] is not None]
     return {
@@ -171,6 +174,8 @@ def build_report(plans: list[DronePlan], statuses: Mapping[str, models.Status],
         "hint_bytes_published": sum(r.hint_bytes for r in records.values()),
         "bytes_ratio_to_minimum": {"mean": float(np.mean(ratios)) if ratios else None, "max": max(ratios, default=None)},
         "peak_rss_mb_max": max(facts.peak_rss_mb.values(), default=None),
+        "peak_agent_rss_mb_max": max(facts.peak_agent_rss_mb.values(), default=None),
+        "peak_worker_rss_mb_max": max(facts.peak_worker_rss_mb.values(), default=None),
         "peak_pss_mb_max": max(facts.peak_pss_mb.values(), default=None),
         "cpu_s_total": sum(facts.cpu_s.values()),
         "accuracy": accuracy(plans, snapshot, truths) if snapshot is not None else None,
@@ -229,6 +234,8 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("bytes in / minimum (mean, max)", f"{_fmt(ratio['mean'])}, {_fmt(ratio['max'])}"),
         ("peak RSS / PSS per agent (max)",
          f"{_fmt(report['peak_rss_mb_max'], '.0f')} / {_fmt(report['peak_pss_mb_max'], '.0f')} MB"),
+        ("peak RSS, agent / map worker (max)",
+         f"{_fmt(report['peak_agent_rss_mb_max'], '.0f')} / {_fmt(report['peak_worker_rss_mb_max'], '.0f')} MB"),
         ("CPU, all agents", f"{report['cpu_s_total']:.0f} s"),
     ]
     width = max(len(k) for k, _ in rows)
