@@ -16,12 +16,12 @@ from drone_agent.runtime.heap import heap_trimmer
 def rss_mb():
     return [int(line.split()[1]) for line in open('/proc/self/status') if line.startswith('VmRSS')][0] / 1024
 held = []
-def frames():
+def take_frames():
     np.ones((480, 640, 3), np.uint8)  # freed: glibc's mmap threshold rises, the frames below come from the arena
     frames = [np.ones((480, 640, 3), np.uint8) for _ in range(40)]
     held.append(bytearray(64))  # allocated after them: the arena cannot shrink from its top
     frames.clear()
-thread = threading.Thread(target=frames)
+thread = threading.Thread(target=take_frames)
 thread.start()
 thread.join()
 before = rss_mb()

@@ -1,8 +1,8 @@
 """The agent's freed heap handed back to the OS every second, where the C library is glibc.
 
 glibc keeps freed memory for the process's next allocations, and it counts in the agent's resident
-memory: camera frames (0.9 MB each at 640x480) freed by the perception and state threads stay in
-those threads' arenas between bursts. `malloc_trim(0)` returns their free pages. At 50 drones the
+memory: camera frames (0.9 MB each at 640x480) freed by the agent's threads stay in those threads'
+arenas between bursts. `malloc_trim(0)` returns their free pages. At 50 drones the
 agents' peak RSS went from a median of 166 MB to 160; a trim after three frames freed takes ~0.2 ms.
 """
 from __future__ import annotations
