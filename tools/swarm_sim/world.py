@@ -89,8 +89,7 @@ class World:
     """
 
     def __init__(self, strips: np.ndarray, width_px: int) -> None:
-        if strips.ndim != 4 or strips.shape[2:] != (STRIP_PX, 3) or strips.shape[0] != math.ceil(width_px / STRIP_PX):
-            raise ValueError(f"world strips of shape {strips.shape} cannot hold {width_px} columns")
+        """`strips` of strips_shape(rows, width_px) (open_world checks a file's)."""
         self.strips = strips
         self.width_px = width_px
         self.height_px = strips.shape[1]
@@ -98,7 +97,7 @@ class World:
     @classmethod
     def from_image(cls, image: np.ndarray) -> World:
         """An in-memory world holding a copy of an (H, W, 3) image."""
-        strips = np.zeros((math.ceil(image.shape[1] / STRIP_PX), image.shape[0], STRIP_PX, 3), image.dtype)
+        strips = np.zeros(strips_shape(image.shape[0], image.shape[1]), image.dtype)
         _put_strips(strips, 0, image)
         return cls(strips, image.shape[1])
 
@@ -124,6 +123,11 @@ class World:
         mapping = getattr(self.strips, "_mmap", None)
         if isinstance(mapping, mmap.mmap):
             mapping.madvise(mmap.MADV_DONTNEED)
+
+
+def strips_shape(height_px: int, width_px: int) -> tuple[int, int, int, int]:
+    """The (strips, rows, STRIP_PX, 3) array that holds an image of this size (its last strip padded)."""
+    return math.ceil(width_px / STRIP_PX), height_px, STRIP_PX, 3
 
 
 def _put_strips(strips: np.ndarray, r0: int, rows: np.ndarray) -> None:
@@ -351,7 +355,7 @@ def write_world(path: Path, info: WorldInfo) -> Path:
                                           shape=(info.height_px, info.width_px, 3))
         _render_into(image, info)  # cv2 draws on whole rows; the drones read strips
         strips = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
-                                           shape=(math.ceil(info.width_px / STRIP_PX), info.height_px, STRIP_PX, 3))
+                                           shape=strips_shape(info.height_px, info.width_px))
         for r0 in range(0, info.height_px, BAND_ROWS):
             _put_strips(strips, r0, image[r0:r0 + BAND_ROWS])
         strips.flush()
@@ -384,7 +388,7 @@ def open_world(path: Path) -> tuple[World, WorldInfo]:
         strips = np.load(path, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot map world image {path}: {exc}") from exc
-    expected = (math.ceil(info.width_px / STRIP_PX), info.height_px, STRIP_PX, 3)
+    expected = strips_shape(info.height_px, info.width_px)
     if strips.dtype != np.uint8 or strips.shape != expected:
         raise ValueError(f"world image {path} is {strips.dtype} {strips.shape}, sidecar says strips of "
                          f"{expected} uint8")
