@@ -254,14 +254,16 @@ def test_squared_bound_splits_squares_exactly_where_their_roots_reach_the_thresh
     assert np.array_equal(np.sqrt(near) < threshold, near < bound)
 
 
-def test_pairwise_distances_are_float32_hypot_bit_for_bit() -> None:
-    """The previous decisions were taken on np.hypot of float32 differences (glibc's hypotf)."""
+def test_pairwise_distances_are_the_float32_points_distances_to_float32_rounding() -> None:
     rng = np.random.default_rng(40)
     for scale, count in ((1.0, 150), (300.0, 600), (5e4, 150), (1e7, 300)):  # 600, 300: several row blocks
         points = rng.normal(size=(count, 3)) * scale
-        north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
-        expected = np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east))
-        assert np.array_equal(_pairwise_distances(points), expected)
+        north, east = (points[:, axis].astype(np.float32).astype(np.float64) for axis in (0, 1))
+        exact = np.hypot(np.subtract.outer(north, north), np.subtract.outer(east, east))
+        found = _pairwise_distances(points)
+        assert found.dtype == np.float32 and found.shape == (count, count)
+        assert np.array_equal(found, found.T) and not np.diagonal(found).any()
+        assert np.all(np.abs(found - exact) <= 4 * np.finfo(np.float32).eps * exact)
 
 
 @pytest.mark.parametrize("count", [120, 300])  # ranks in 16 bits, and not

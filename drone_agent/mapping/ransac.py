@@ -32,7 +32,7 @@ ILL_CONDITIONED = "ill_conditioned"
 ACCEPTED = "accepted"
 WEAK = "weak"  # accepted, but its heading is loose: kept where a loop corroborates it or it is a leaf's only pair
 
-DISTANCE_BLOCK = 256  # rows of candidate distances computed at once (float64 scratch: 2 x 256 x n)
+DISTANCE_BLOCK = 256  # rows of candidate distances computed at once (float32 scratch: 256 x n)
 
 
 @dataclass(frozen=True)
@@ -151,22 +151,20 @@ def _draw_samples(n: int, size: int, iterations: int, rng: np.random.Generator) 
 
 
 def _pairwise_distances(points: np.ndarray) -> np.ndarray:
-    """Horizontal distances between all rows, float32 (they only feed comparisons).
-
-    float32 differences, squared in float64 (exactly) and summed there, one root rounded to float32: what
-    glibc's hypotf computes, but vectorised and from basic IEEE operations only. Rows go in blocks,
-    so the float64 scratch stays small however many candidates come.
+    """Horizontal distances between all rows, float32 (they only feed comparisons), within a few
+    float32 roundings of the exact ones. Rows go in blocks, so the scratch stays small however many
+    candidates come. (Squaring in float64 to reproduce glibc's hypotf bit for bit cost 9x as much.)
     """
     north, east = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
     distances = np.empty((north.size, north.size), dtype=np.float32)
     for start in range(0, north.size, DISTANCE_BLOCK):
         rows = slice(start, start + DISTANCE_BLOCK)
-        squares = np.subtract.outer(north[rows], north).astype(np.float64)
-        east_squares = np.subtract.outer(east[rows], east).astype(np.float64)
+        squares = np.subtract(north[rows, None], north[None, :], out=distances[rows])
+        east_squares = np.subtract.outer(east[rows], east)
         squares *= squares
         east_squares *= east_squares
         squares += east_squares
-        distances[rows] = np.sqrt(squares, out=squares)
+        np.sqrt(squares, out=squares)
     return distances
 
 
