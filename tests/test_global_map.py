@@ -160,6 +160,44 @@ def test_repeats_and_conflicts_within_one_batch_count_as_across_batches() -> Non
     assert at_once.build().digest == one_by_one.build().digest
 
 
+def columns_of(landmarks: Sequence[MapLandmark]) -> tuple[list[str], list[int], np.ndarray, np.ndarray]:
+    return ([lm.origin for lm in landmarks], [lm.seq for lm in landmarks],
+            np.array([lm.position for lm in landmarks]).reshape(-1, 3),
+            np.array([lm.histogram for lm in landmarks], dtype=np.uint8).reshape(-1, 512))
+
+
+def test_columns_build_what_landmarks_build_with_the_same_repeats_and_conflicts() -> None:
+    _, _, landmarks = strip_scene(15, [(0, 400), (300, 700)])
+    original = landmarks[3]
+    forged = MapLandmark(original.origin, original.seq, original.position + 40.0, original.histogram)
+    arrivals = [landmarks[:3] + [forged, forged] + landmarks[4:20], landmarks[20:] + [original, landmarks[7]]]
+    objects, columns = GlobalMapBuilder(), GlobalMapBuilder()
+    for batch in arrivals:
+        assert columns.add_columns(*columns_of(batch)) == objects.add(batch)
+        assert columns.build().canonical == objects.build().canonical
+    assert (columns.duplicates, columns.conflicts) == (objects.duplicates, objects.conflicts) == (2, 1)
+    winner = min((original, forged), key=lambda lm: lm.position.tobytes() + lm.histogram.tobytes())
+    assert columns.build().digest == build_global_map(landmarks[:3] + [winner] + landmarks[4:]).digest
+
+
+@pytest.mark.parametrize("bad", ["origin", "seq", "position", "histogram"])
+def test_a_bad_row_among_columns_is_named_and_nothing_of_its_batch_is_held(bad: str) -> None:
+    _, _, landmarks = strip_scene(16, [(0, 400)])
+    origins, seqs, positions, histograms = columns_of(landmarks)
+    if bad == "origin":
+        origins[5] = "Not An Id"
+    elif bad == "seq":
+        seqs[5] = -1
+    elif bad == "position":
+        positions[5, 1] = math.nan
+    else:
+        histograms = histograms[:, :256]
+    builder = GlobalMapBuilder()
+    with pytest.raises(ValueError, match=bad):
+        builder.add_columns(origins, seqs, positions, histograms)
+    assert builder.build().landmarks == []
+
+
 def test_wrong_input_types_are_refused() -> None:
     with pytest.raises(TypeError):
         GlobalMapBuilder().add([("a", 1)])  # type: ignore[list-item]

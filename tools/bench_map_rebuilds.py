@@ -11,7 +11,8 @@ Prints, for the agent's landmarks and pair hints (read from a copy of its state,
   built yet (half of them), then every hint. Its search finds what the agent publishes, so the map is
   assembled only once its hints are back; against a search that assembles a map too (the baseline);
 - the agent's candidate tables (its own pairs only) against the all-pairs table of the same landmarks;
-- the memory the builder holds the landmarks in (columns per origin) against one MapLandmark object each.
+- the builder taking the landmarks in from the worker's rows as columns against one MapLandmark each, and
+  the memory it holds them in (columns per origin) against one MapLandmark object each.
     .venv/bin/python -m tools.bench_map_rebuilds swarm-sim-out/run-... --agent d010
 """
 from __future__ import annotations
@@ -33,7 +34,7 @@ from drone_agent.mapping.hints import PairHint  # noqa: E402
 from drone_agent.runtime.config import MappingSection  # noqa: E402
 from drone_agent.runtime.map_service import landmark_row, mapping_params, to_map_hint  # noqa: E402
 from drone_agent.runtime.map_worker import (  # noqa: E402
-    MAP_SCHEME, LandmarkRow, MapBuilding, Setup, to_map_landmarks)
+    MAP_SCHEME, LandmarkRow, MapBuilding, Setup, landmark_columns, to_map_landmarks)
 from protocol import models  # noqa: E402
 from tools.swarm_sim.held import held_messages  # noqa: E402
 
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  or one rebuild per hint: {one_by_one / len(hints) * 1e3:.0f} ms each, {one_by_one:.2f} CPU-s in all")
         print_after_flights(setup, rows, map_hints, args.repeats)
     print_candidate_tables(setup.agent, rows)
+    print_taking_in(setup, rows, args.repeats)
     print_held_memory(rows)
 
 
@@ -149,6 +151,25 @@ def print_candidate_tables(agent: str, rows: list[LandmarkRow]) -> None:
     all_pairs = everyone.table_bytes
     print(f"  candidate tables: {focused.table_bytes / 2**20:.2f} MiB, all pairs {all_pairs / 2**20:.2f} MiB "
           f"({all_pairs / max(focused.table_bytes, 1):.0f}x)")
+
+
+def print_taking_in(setup: Setup, rows: list[LandmarkRow], repeats: int) -> None:
+    """The builder taking every landmark in from the worker's rows: as columns (what the worker does)
+    against one MapLandmark each (the baseline; tests/test_global_map.py checks both hold the same)."""
+    mapped = [row for row in rows if row[4] == MAP_SCHEME]
+
+    def taken_in(as_columns: bool) -> GlobalMapBuilder:
+        builder = GlobalMapBuilder(setup.params, searcher=setup.agent)
+        if as_columns:
+            builder.add_columns(*landmark_columns(mapped))
+        else:
+            builder.add(to_map_landmarks(mapped))
+        return builder
+
+    columns, _ = best_cpu(repeats, lambda: bool(taken_in(True)))
+    objects, _ = best_cpu(repeats, lambda: bool(taken_in(False)))
+    print(f"  landmarks taken in: {columns * 1e3:.0f} ms as columns, {objects * 1e3:.0f} ms as one MapLandmark each "
+          f"({objects / max(columns, 1e-9):.1f}x)")
 
 
 def print_held_memory(rows: list[LandmarkRow]) -> None:

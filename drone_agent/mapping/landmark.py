@@ -76,6 +76,21 @@ def landmark_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.nd
     return [_checked(*fields) for fields in zip(origins, seqs, positions, histograms)]
 
 
+def checked_columns(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray, histograms: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A batch's seqs (int64), positions (float64) and histograms (uint8) as arrays, each row checked as
+    MapLandmark checks one (whole arrays at once; a batch with any bad row is built one by one, so the
+    constructor's error names it)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    histograms = np.asarray(histograms)
+    if _valid_batch(origins, seqs, positions, histograms):
+        return np.array(seqs, dtype=np.int64).reshape(-1), positions, histograms
+    landmarks = [MapLandmark(*fields) for fields in zip(origins, seqs, positions, histograms, strict=True)]
+    return (np.array([lm.seq for lm in landmarks], dtype=np.int64),
+            np.array([lm.position for lm in landmarks], dtype=np.float64).reshape(-1, 3),
+            np.array([lm.histogram for lm in landmarks], dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
+
+
 def _valid_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray, histograms: np.ndarray) -> bool:
     """What MapLandmark checks of one landmark, for every row at once (only plain ints for seqs).
 

@@ -120,12 +120,17 @@ def to_map_landmark(row: LandmarkRow) -> MapLandmark | None:
 
 def to_map_landmarks(rows: Sequence[LandmarkRow]) -> list[MapLandmark]:
     """The mapping layer's view of rows of MAP_SCHEME, built as one batch (landmark_batch)."""
+    return landmark_batch(*landmark_columns(rows))
+
+
+def landmark_columns(rows: Sequence[LandmarkRow]) -> tuple[list[str], list[int], np.ndarray, np.ndarray]:
+    """Rows of MAP_SCHEME as the builder's columns: origins, seqs, positions and histograms."""
     for origin, seq, _position, _sigma, _scheme, histogram in rows:
         if len(histogram) != HISTOGRAM_BINS:  # joined, it would shift the bins of every row after it
             raise ValueError(f"landmark {origin}/{seq}: histogram must be {HISTOGRAM_BINS} bytes, got {len(histogram)}")
-    return landmark_batch([row[0] for row in rows], [row[1] for row in rows],
-                          np.array([row[2] for row in rows], dtype=np.float64).reshape(-1, 3),
-                          np.frombuffer(b"".join(row[5] for row in rows), dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
+    return ([row[0] for row in rows], [row[1] for row in rows],
+            np.array([row[2] for row in rows], dtype=np.float64).reshape(-1, 3),
+            np.frombuffer(b"".join(row[5] for row in rows), dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
 
 
 @dataclass(frozen=True)
@@ -204,7 +209,7 @@ class MapBuilding:
             sigma_changed = sigma_changed or self._sigmas.get(key, row[3]) != row[3]  # a held one, again
             self._sigmas[key] = row[3]
             mapped.append(row)
-        self._held += self._builder.add(to_map_landmarks(mapped))
+        self._held += self._builder.add_columns(*landmark_columns(mapped))
         self._builder.add_hints(hints)
         self._published.update((hint.pair, hint.matches) for hint in hints if hint.publisher == self.setup.agent)
         self._builder.search(should_stop)
