@@ -16,7 +16,8 @@ import pytest
 
 from drone_agent.mapping import MappingParams
 from drone_agent.mapping.landmark import MapLandmark
-from drone_agent.runtime.map_service import MapResult, MapService, landmark_row, seal_snapshot, snapshot_message
+from drone_agent.runtime.map_service import (MAX_HINT_CANCELS, MapResult, MapService, landmark_row, seal_snapshot,
+                                              snapshot_message, to_map_hint)
 from drone_agent.mapping.hints import PairHint
 from drone_agent.runtime.map_worker import (CANCEL, FRAME_HEADER, PIPE_BYTES, Cancelled, MapBuilding, MapWorker,
                                            Requests, Setup, frame, serve, to_map_landmark, to_map_landmarks,
@@ -444,6 +445,64 @@ def test_catching_up_cancels_the_build_under_way_for_the_landmarks_that_came_dur
     cancelled, held = asyncio.run(scenario())
     assert cancelled == 1
     assert held[-1] == len(eight_strips()) and all(count == held[-1] for count in held)  # none built short
+
+
+def test_once_landed_a_hint_that_comes_during_an_assembly_cancels_it_and_the_next_takes_it_in() -> None:
+    """o0 holds every landmark and has built; landed, it assembles for the hints of a chain of pairs (six of
+    them pairs it is not in, each verified over its whole block). The last hint, coming while that build
+    runs, cancels it: the build after it has every hint, the map a worker fed everything at once builds."""
+    landmarks = strip_landmarks(8, [(250.0 * k - 200.0, 250.0 * k + 200.0) for k in range(8)], 800, (2000.0, 250.0))
+    hints = [models.PairHint(origin=f"o{k}", seq=1, a=f"o{k}", b=f"o{k + 1}",
+                             matches=found_by(f"o{k}", landmarks, (f"o{k}", f"o{k + 1}"))) for k in range(7)]
+
+    async def scenario() -> tuple[int, list[MapResult]]:
+        results: list[MapResult] = []
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append)
+        stop, run, deadline = await built_once(service, [descriptor(lm) for lm in landmarks], results)
+        service.catch_up()
+        loop = asyncio.get_running_loop()
+        for hint in hints[:-1]:
+            service.add_hint(hint)
+        while not (service.worker is not None and service.worker.cancel_possible) and loop.time() < deadline:
+            await asyncio.sleep(0.001)  # the assembly's request is sent whole: it is under way
+        service.add_hint(hints[-1])
+        while (len(results) < 2 or service.busy) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        stop.set()
+        await run
+        return service.cancelled, results
+
+    cancelled, results = asyncio.run(scenario())
+    assert cancelled == 1 and len(results) == 2  # the first build, then one assembly: the cancelled one none
+    whole = MapBuilding(Setup("o0", MappingParams(), models.MAX_HINT_MATCHES)).build(
+        [landmark_row(descriptor(lm)) for lm in landmarks], [to_map_hint(hint) for hint in hints])
+    assert results[-1].digest == whole.digest
+    assert len(results[-1].aligned) == 8
+
+
+def test_hints_that_never_stop_cancel_at_most_max_hint_cancels_assemblies_in_a_row() -> None:
+    landmarks = strip_landmarks(8, [(250.0 * k - 200.0, 250.0 * k + 200.0) for k in range(8)], 800, (2000.0, 250.0))
+    chain = [(f"o{k}", f"o{k + 1}", found_by(f"o{k}", landmarks, (f"o{k}", f"o{k + 1}"))) for k in range(7)]
+
+    async def scenario() -> tuple[int, int]:
+        results: list[MapResult] = []
+        service = MapService("o0", SWARM, MappingParams(), 0.01, 1.0, results.append,
+                             hint_quiet_s=0.01, hint_wait_s=0.05)
+        stop, run, deadline = await built_once(service, [descriptor(lm) for lm in landmarks], results)
+        service.catch_up()
+        loop = asyncio.get_running_loop()
+        seq = 0
+        while len(results) < 2 and loop.time() < deadline:  # a fresh claim of every pair every ms
+            seq += 1
+            for a, b, matches in chain:
+                service.add_hint(models.PairHint(origin=a, seq=seq, a=a, b=b, matches=matches))
+            await asyncio.sleep(0.001)
+        stop.set()
+        await run
+        return len(results), service.cancelled
+
+    built, cancelled = asyncio.run(scenario())
+    assert built == 2 and 1 <= cancelled <= MAX_HINT_CANCELS
 
 
 def test_a_batch_of_megabytes_crosses_to_the_worker_whole() -> None:

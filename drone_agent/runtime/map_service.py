@@ -53,6 +53,12 @@ WEAK_YAW_SIGMA_DEG = 1.5
 # and at 50 left convergence where it was (33.2 s) with 49 of the 50 agents assembling once (44-47 at 1 s).
 HINT_QUIET_S = 0.5
 HINT_WAIT_S = 5.0
+# Once landed, a map assembled while hints still come is assembled again once they are in: at 50 drones
+# 3-6 agents a run did so, and the last of those second assemblies, begun while every other agent
+# assembled its first, was what the swarm waited for. So a hint that comes during an assembly (a build
+# of hints only) cancels it: the worker stops between two pairs and keeps those it verified. At most
+# this many in a row, so that hints that never stop cannot keep the map from being built.
+MAX_HINT_CANCELS = 10
 
 
 def mapping_params(section: object) -> MappingParams:
@@ -136,6 +142,8 @@ class MapService:
         self._coming_back: set[Pair] = set()  # findings of a build that only searched, not back as own hints yet
         self._arrived = asyncio.Event()  # a landmark, or the last of those findings: a settling wait looks again
         self._running = False
+        self._assembling = False  # the build under way took hints only
+        self._hint_cancels = 0  # builds cancelled for hints since one was finished
         self._on_result = on_result
         self._wanted = asyncio.Event()
         self._sealed: bytes | None = None  # the latest snapshot as served
@@ -169,7 +177,8 @@ class MapService:
         self._wanted.set()
 
     def add_hint(self, hint: models.PairHint) -> None:
-        """Queue one held pair hint (a peer's or our own) for the next build."""
+        """Queue one held pair hint (a peer's or our own) for the next build; once landed, cancel an
+        assembly under way for it (see MAX_HINT_CANCELS)."""
         if hint.origin == self.agent and self._coming_back:
             self._coming_back.discard((hint.a, hint.b))
             if not self._coming_back:
@@ -177,6 +186,9 @@ class MapService:
         self._pending_hints.append(to_map_hint(hint))
         self._last_hint_at = time.monotonic()
         self._wanted.set()
+        if (self._landed and self._assembling and self._hint_cancels < MAX_HINT_CANCELS
+                and self.worker is not None and self.worker.cancel()):
+            self._hint_cancels += 1
 
     async def run(self, stop: asyncio.Event, key: bytes) -> None:
         """Rebuild whenever something new arrived, until `stop`; `key` seals the served snapshots.
@@ -198,11 +210,11 @@ class MapService:
                 self._wanted.clear()
                 batch, self._pending = self._pending, []
                 hints, self._pending_hints = self._pending_hints, []
-                self._running = True
+                self._running, self._assembling = True, not batch
                 try:
                     result = await self.worker.build(batch, hints)
                 finally:
-                    self._running = False
+                    self._running = self._assembling = False
                 self.build_cpu_s += result.build_cpu_s
                 if isinstance(result, Cancelled):  # by catch_up(): its batch is in the worker, the next goes on
                     self.cancelled += 1
@@ -211,6 +223,7 @@ class MapService:
                     self._wanted.set()
                     continue
                 self.builds += 1
+                self._hint_cancels = 0
                 log.debug("map build %d: %d landmarks and %d hints in, %.3f CPU-s over %.1f s, %s", self.builds,
                           len(batch), len(hints), result.build_cpu_s, result.build_s,
                           "searched only" if result.deferred else f"{len(result.aligned)} origins aligned")
