@@ -344,7 +344,7 @@ class GlobalMapBuilder:
                     histograms: np.ndarray) -> int:
         """add() for landmarks given as columns (row i: origins[i], seqs[i], positions[i], histograms[i]),
         each row checked as MapLandmark checks one: a map worker's batch of thousands, with no object per
-        landmark (a 50-drone run's 11,487 rows from the worker's tuples: 48 ms, 113 ms as MapLandmarks)."""
+        landmark (a 50-drone run's 11,487 rows: 2.3x faster than as MapLandmarks, bench_map_rebuilds)."""
         seq_column, positions, histograms = checked_columns(origins, seqs, positions, histograms)
         rows_of: dict[str, list[int]] = {}
         for row, origin in enumerate(origins):

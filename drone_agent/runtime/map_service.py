@@ -216,7 +216,7 @@ class MapService:
                 finally:
                     self._running = self._assembling = False
                 self.build_cpu_s += result.build_cpu_s
-                if isinstance(result, Cancelled):  # by catch_up(): its batch is in the worker, the next goes on
+                if isinstance(result, Cancelled):  # by catch_up() or a hint: its batch is in the worker
                     self.cancelled += 1
                     log.debug("map build cancelled: %d landmarks and %d hints in, %.3f CPU-s", len(batch),
                               len(hints), result.build_cpu_s)
