@@ -65,15 +65,13 @@ def landmark_batch(origins: Sequence[str], seqs: Sequence[int], positions: np.nd
 
     Each landmark's position and histogram are read-only rows of one copy of the batch's arrays, not a
     copy each: a map worker takes thousands of landmarks at once, and one by one they cost 15 µs each.
-    A batch with any bad row is built one by one instead, so the constructor's error names it.
+    A bad row raises the constructor's error, naming it (checked_columns).
     """
-    positions = np.array(positions, dtype=np.float64)
-    histograms = np.array(histograms)
-    if not _valid_batch(origins, seqs, positions, histograms):
-        return [MapLandmark(*fields) for fields in zip(origins, seqs, positions, histograms, strict=True)]
+    seq_column, positions, histograms = checked_columns(origins, seqs, positions, histograms)
+    positions, histograms = positions.copy(), histograms.copy()
     positions.setflags(write=False)
     histograms.setflags(write=False)
-    return [_checked(*fields) for fields in zip(origins, seqs, positions, histograms)]
+    return [_checked(*fields) for fields in zip(origins, seq_column.tolist(), positions, histograms)]
 
 
 def checked_columns(origins: Sequence[str], seqs: Sequence[int], positions: np.ndarray, histograms: np.ndarray
