@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import mmap
 import socket
 import tempfile
 import threading
@@ -31,7 +30,7 @@ from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, ground_window, render
 from tools.swarm_sim.routes import Route, TruePose, assign_routes
 from tools.swarm_sim.scenario import Scenario
-from tools.swarm_sim.world import World, WorldInfo, open_world, world_info_for, write_world
+from tools.swarm_sim.world import World, WorldInfo, open_world, release_pages, world_info_for, write_world
 
 
 def _anon_rss_mib() -> float:
@@ -67,7 +66,7 @@ def _pages_per_render(world: World, info: WorldInfo, world_path: Path, camera: C
         world.release()
         render(world, info, camera, pose.position, pose.roll, pose.pitch, pose.yaw)
         strips_mib.append(_mapped_mib(world_path))
-        rows._mmap.madvise(mmap.MADV_DONTNEED)  # type: ignore[attr-defined]
+        release_pages(rows)
         c0, r0, c1, r1 = ground_window(info, camera, pose.position, pose.roll, pose.pitch, pose.yaw)[1]
         np.ascontiguousarray(rows[r0:r1, c0:c1])  # what render read before the strips
         rows_mib.append(_mapped_mib(rows_path))

@@ -120,9 +120,14 @@ class World:
     def release(self) -> None:
         """Unmap the file's pages this process touched (they stay in the shared page cache): a real drone
         has no world in memory, and every strip the camera ever saw would count in the agent's."""
-        mapping = getattr(self.strips, "_mmap", None)
-        if isinstance(mapping, mmap.mmap):
-            mapping.madvise(mmap.MADV_DONTNEED)
+        release_pages(self.strips)
+
+
+def release_pages(array: np.ndarray) -> None:
+    """Drop this process's pages of a memory-mapped array (np.load(mmap_mode=...)); nothing for others."""
+    mapping = getattr(array, "_mmap", None)
+    if isinstance(mapping, mmap.mmap):
+        mapping.madvise(mmap.MADV_DONTNEED)
 
 
 def strips_shape(height_px: int, width_px: int) -> tuple[int, int, int, int]:
