@@ -15,7 +15,8 @@ import pytest
 
 from tools.swarm_sim.autopilot import (AutopilotNoise, DriftWalk, FakeAutopilot, StreamRates, TelemetryModel,
                                        start_frame_for, tick_schedule)
-from tools.swarm_sim.frames import StartFrame, wrap_angle
+from drone_agent.navigation.rotation import wrap_angle
+from tools.swarm_sim.frames import StartFrame
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.routes import assign_routes, route_through
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from tools.swarm_sim.camera import SimCamera
-from tools.swarm_sim.frames import GRAVITY_NED, body_to_ned
+from drone_agent.navigation.dead_reckoning import GRAVITY_NED
+from drone_agent.navigation.rotation import body_to_ned
 from tools.swarm_sim.layout import AreaLayout, DroneArea, area_layout
 from tools.swarm_sim.render import Camera, pixel_to_ground, project_ground, render
 from tools.swarm_sim.routes import (assign_routes, attitude_for_acceleration, lawnmower_waypoints, perimeter_lap,

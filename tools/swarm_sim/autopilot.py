@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from tools.swarm_sim.frames import StartFrame, wrap_angle
+from drone_agent.navigation.rotation import wrap_angle
+from tools.swarm_sim.frames import StartFrame
 from tools.swarm_sim.routes import Route, TruePose
 
 os.environ["MAVLINK20"] = "1"  # must precede the first pymavlink import in the process

@@ -1,4 +1,4 @@
-"""World-frame geometry shared by the simulator: attitude rotations and a drone's start frame."""
+"""A drone's start frame in the simulated world, and 2-D rotations (attitudes: drone_agent.navigation.rotation)."""
 from __future__ import annotations
 
 import math
@@ -6,32 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GRAVITY_NED = np.array([0.0, 0.0, 9.80665])
-
-
-def body_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R (3x3) with v_ned = R @ v_body for MAVLink ZYX Euler angles (body FRD)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
 
 def rotation_2d(angle: float) -> np.ndarray:
     """2x2 rotation by `angle` radians (north towards east, i.e. about NED's down axis)."""
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s], [s, c]])
-
-
-def wrap_angle(angle: float) -> float:
-    """The same angle in [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

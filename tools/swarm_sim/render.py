@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tools.swarm_sim.frames import body_to_ned
+from drone_agent.navigation.rotation import body_to_ned
 from tools.swarm_sim.world import OUTSIDE_COLOUR, World, WorldInfo
 
 # Camera axes (OpenCV: x right, y down, z optical) in body FRD: x_cam = y_body, y_cam = -x_body, z_cam = z_body.

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.swarm_sim.frames import GRAVITY_NED, wrap_angle
+from drone_agent.navigation.imu import STANDARD_GRAVITY
+from drone_agent.navigation.rotation import wrap_angle
 from tools.swarm_sim.layout import AreaLayout, DroneArea
 
 ROUTE_KINDS = ("lawnmower", "loop", "random")
@@ -49,7 +50,7 @@ def attitude_for_acceleration(acceleration: np.ndarray, yaw: float) -> tuple[flo
 
 def _tilt(a_n: float, a_e: float, a_d: float, yaw: float) -> tuple[float, float]:
     """attitude_for_acceleration on plain floats (the hot path: several calls per telemetry message)."""
-    f_n, f_e, f_d = a_n, a_e, a_d - float(GRAVITY_NED[2])
+    f_n, f_e, f_d = a_n, a_e, a_d - STANDARD_GRAVITY
     norm = math.sqrt(f_n * f_n + f_e * f_e + f_d * f_d)
     c, s = math.cos(yaw), math.sin(yaw)
     n_x = -(c * f_n + s * f_e) / norm
@@ -140,7 +141,7 @@ class Route:
         sp, cp = math.sin(pitch), math.cos(pitch)
         rates = np.array([d_roll - d_yaw * sp, d_pitch * cr + d_yaw * sr * cp, -d_pitch * sr + d_yaw * cr * cp])
         # The attitude puts body z along -(a - g), so the accelerometer feels thrust only: (0, 0, -|a - g|).
-        thrust = math.sqrt(a_n * a_n + a_e * a_e + float(GRAVITY_NED[2]) ** 2)
+        thrust = math.sqrt(a_n * a_n + a_e * a_e + STANDARD_GRAVITY ** 2)
         return TruePose(t, np.array([p_n, p_e, -self.altitude_m]), np.array([v_n, v_e, 0.0]),
                         np.array([a_n, a_e, 0.0]), roll, pitch, yaw, rates, np.array([0.0, 0.0, -thrust]))
 

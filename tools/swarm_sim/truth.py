@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from tools.swarm_sim.frames import StartFrame, rotation_2d, wrap_angle
+from drone_agent.navigation.rotation import wrap_angle
+from tools.swarm_sim.frames import StartFrame, rotation_2d
 
 if TYPE_CHECKING:  # the truth needs no mapping code to run
     from drone_agent.mapping import RigidTransform
