@@ -8,17 +8,16 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
+from agent_harness import client_config, free_port, listening, wait_for, write_key
 from protocol import codec, models
 from protocol.errors import ProtocolError
 from protocol.keys import KeyKind, kind_wildcard, map_key
@@ -39,20 +38,6 @@ AGENT_SETTINGS = (
 )
 
 
-def free_port() -> int:
-    """A TCP port nobody listens on right now."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def write_key(path: Path) -> Path:
-    """A fresh 32-byte swarm key file only its owner may read."""
-    path.write_bytes(os.urandom(32))
-    path.chmod(0o600)
-    return path
-
-
 def record_flights(out: Path) -> Path:
     """Record the two simulated flights (frames + .tlog each) once into `out`."""
     from tools.swarm_sim.fleet import plan_fleet
@@ -67,25 +52,6 @@ def record_flights(out: Path) -> Path:
             record_flight(plan, out / "world.npy", out / plan.name, FLIGHT_S, FPS)
         (out / "done").write_text("ok")
     return out
-
-
-def wait_for(predicate: Callable[[], object], timeout_s: float, every_s: float = 0.2) -> object:
-    """Poll `predicate` until it is truthy or `timeout_s` passes; its last value."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value or time.monotonic() >= deadline:
-            return value
-        time.sleep(every_s)
-
-
-def client_config(port: int) -> zenoh.Config:
-    """A Zenoh client on one agent's loopback endpoint, multicast scouting off."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
 
 
 @dataclass
@@ -131,7 +97,8 @@ class LiveSwarm:
 @contextmanager
 def live_swarm(root: Path, flights: Path) -> Iterator[LiveSwarm]:
     """Start both agents, wait (bounded) until each reports an own landmark and sees its peer; stop them after."""
-    key_file = write_key(root / "swarm.key")
+    key_file = root / "swarm.key"
+    key = write_key(key_file)
     ports = tuple(free_port() for _ in AGENTS)
     processes: list[subprocess.Popen[bytes]] = []
     logs = tuple(root / f"{name}.log" for name in AGENTS)
@@ -149,10 +116,10 @@ def live_swarm(root: Path, flights: Path) -> Iterator[LiveSwarm]:
                      *seed, "--no-multicast", "--log-level", "INFO", *settings],
                     cwd=PROJECT_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
             if index == 0:
-                assert wait_for(lambda: _listening(ports[0]), 30.0), f"agent {name} never listened"
+                assert wait_for(lambda: listening(ports[0]), 30.0), f"agent {name} never listened"
         session = zenoh.open(client_config(ports[0]))
         try:
-            swarm = LiveSwarm(ports, key_file, key_file.read_bytes(), session, logs)
+            swarm = LiveSwarm(ports, key_file, key, session, logs)
             ready = wait_for(lambda: _ready(swarm.statuses()), 45.0, 0.3)
             assert ready, f"agents never reported landmarks: {swarm.statuses()}\n{swarm.log_tail()}"
             yield swarm
@@ -166,11 +133,6 @@ def live_swarm(root: Path, flights: Path) -> Iterator[LiveSwarm]:
 def _ready(statuses: dict[str, models.Status]) -> bool:
     return set(statuses) == set(AGENTS) and all(
         s.own_landmarks > 0 and s.peers_seen and s.map_hash and s.position is not None for s in statuses.values())
-
-
-def _listening(port: int) -> bool:
-    with socket.socket() as probe:
-        return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
 def stop_process(process: subprocess.Popen[bytes], signum: int = signal.SIGTERM) -> int:

@@ -10,7 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from swarm_map_live import AGENTS, BIN, SWARM, LiveSwarm, free_port, live_swarm, record_flights, write_key
+from agent_harness import free_port, write_key
+from swarm_map_live import AGENTS, BIN, SWARM, LiveSwarm, live_swarm, record_flights
 
 from drone_agent.navigation.geodesy import north_east
 from tools.swarm_map.cli import main
@@ -131,7 +132,8 @@ def test_export_without_a_geographic_origin_is_local_json(swarm: LiveSwarm,
 
 def test_a_wrong_key_is_one_line_and_a_non_zero_exit(swarm: LiveSwarm, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    wrong = write_key(tmp_path / "wrong.key")
+    wrong = tmp_path / "wrong.key"
+    write_key(wrong)
     code, out, err = run(capsys, "status", "--connect", swarm.endpoint, "--swarm", SWARM, "--key-file", str(wrong))
     assert code == 1 and out == ""
     assert err.count("\n") == 1 and "MAC" in err and "--key-file" in err
@@ -145,7 +147,8 @@ def test_no_agents_in_another_swarm(swarm: LiveSwarm, capsys: pytest.CaptureFixt
 
 
 def test_an_unreachable_swarm_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    key = write_key(tmp_path / "swarm.key")
+    key = tmp_path / "swarm.key"
+    write_key(key)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     code, out, err = run(capsys, "render", "-o", str(tmp_path / "x.png"), "--connect", endpoint,
                          "--key-file", str(key))
@@ -165,9 +168,9 @@ def test_bad_settings_are_one_line_and_a_non_zero_exit(
         argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("SWARM_KEY_FILE", raising=False)
-    key = write_key(tmp_path / "swarm.key")
-    open_key = write_key(tmp_path / "open.key")
-    open_key.chmod(0o644)
+    key, open_key = tmp_path / "swarm.key", tmp_path / "open.key"
+    write_key(key)
+    write_key(open_key, mode=0o644)
     code, out, err = run(capsys, *(a.format(key=key, open_key=open_key) for a in argv))
     assert code == 1 and out == ""
     assert err.count("\n") == 1 and message in err, err

@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from agent_harness import wait_for, write_key
 from protocol_strategies import example_messages, messages
-from swarm_map_live import AGENTS, BIN, SWARM, LiveSwarm, live_swarm, record_flights, stop_process, wait_for, write_key
+from swarm_map_live import AGENTS, BIN, SWARM, LiveSwarm, live_swarm, record_flights, stop_process
 
 from protocol import codec
 from protocol.batch import encode_batch
@@ -171,7 +172,9 @@ def test_get_map_and_image_verified_and_unverified_without_a_key(swarm: LiveSwar
     [image] = zenoh_get(swarm, f"swarm/{SWARM}/img/d000/0", None)
     assert image["verified"] is False and image["kind"] == "image" and image["seq"] == 0
     assert isinstance(image["jpeg"], dict) and int(image["jpeg"]["bytes"]) > 1000
-    [wrong] = zenoh_get(swarm, f"swarm/{SWARM}/img/d000/0", write_key(tmp_path / "wrong.key"))
+    wrong_key = tmp_path / "wrong.key"
+    write_key(wrong_key)
+    [wrong] = zenoh_get(swarm, f"swarm/{SWARM}/img/d000/0", wrong_key)
     assert wrong["verified"] is False and "does not match" in str(wrong["mac"])
 
 
