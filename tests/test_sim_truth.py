@@ -8,10 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
+from protocol.models import FramePose, GlobalMap
 from tools.swarm_sim.fleet import fleet_truth, plan_fleet
 from tools.swarm_sim.frames import StartFrame
 from tools.swarm_sim.layout import area_layout
 from tools.swarm_sim.render import Camera, project_ground
+from tools.swarm_sim.report import accuracy, format_figure
 from tools.swarm_sim.report_png import MapLayers, drone_colours, write_map_png
 from tools.swarm_sim.routes import assign_routes
 from tools.swarm_sim.truth import (Frame2D, RunTruth, fitted_frame_errors, frame_errors, frame_to_world,
@@ -63,6 +65,19 @@ def test_fitted_frame_errors_place_every_frame_by_the_consensus_fit_not_by_its_o
         assert errors[origin].yaw_deg == pytest.approx(1.0)
         assert errors[origin].translation_m == pytest.approx(float(np.hypot(*(moved - [start.north_m, start.east_m]))))
     assert errors["a"].translation_m > 5.0  # 1 deg about the world's origin adds to the shift at a's start
+
+
+def test_a_map_that_places_no_origin_but_its_consensus_has_no_frame_error_not_a_zero_one() -> None:
+    plans = plan_fleet(3, seed=21, duration_s=60.0)
+    consensus_only = GlobalMap(agent="d000", consensus_origin="d000", map_hash="0" * 16,
+                               frames={"d000": FramePose(x=0.0, y=0.0, z=0.0, yaw=0.0)}, landmarks=())
+    alone = accuracy(plans, consensus_only, {})
+    assert alone["aligned_origins"] == 1 and alone["max_yaw_error_deg"] is None
+    assert alone["max_translation_error_m"] is None and format_figure(alone["max_yaw_error_deg"]) == "-"
+    true_d001 = fleet_truth(plans).true_transform("d001", "d000")
+    off = FramePose(x=true_d001.tx + 3.0, y=true_d001.ty - 4.0, z=0.0, yaw=true_d001.yaw_rad + math.radians(2.0))
+    placed = accuracy(plans, consensus_only.model_copy(update={"frames": {**consensus_only.frames, "d001": off}}), {})
+    assert placed["max_yaw_error_deg"] == pytest.approx(2.0) and placed["max_translation_error_m"] == pytest.approx(5.0)
 
 
 def test_landmark_rms_recovers_zero_for_perfect_and_the_radial_error_when_perturbed() -> None:

@@ -24,7 +24,7 @@ from drone_agent.runtime.map_service import mapping_params, snapshot_message  # 
 from drone_agent.runtime.map_worker import snapshot  # noqa: E402
 from tools.swarm_sim.fleet import plan_fleet  # noqa: E402
 from tools.swarm_sim.held import held_records  # noqa: E402
-from tools.swarm_sim.report import accuracy, read_truth  # noqa: E402
+from tools.swarm_sim.report import accuracy, format_figure, read_truth  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -45,8 +45,9 @@ def main(argv: list[str] | None = None) -> None:
         builder.add_hints(hints)
         score = accuracy(plans, snapshot_message(args.agent, snapshot(args.agent, builder.build(), sigmas, False)), truths)
         print(f"  max_false_alarms {value:g}: aligned {score['aligned_origins']}/{score['origins']}, "
-              f"max yaw {score['max_yaw_error_deg']:.2f} deg, max translation {score['max_translation_error_m']:.1f} m, "
-              f"wrong frames {score['wrong_frames']}, fused RMS {score['fused_rms_m']:.2f} m")
+              f"max yaw {format_figure(score['max_yaw_error_deg'])} deg, "
+              f"max translation {format_figure(score['max_translation_error_m'], '.1f')} m, "
+              f"wrong frames {score['wrong_frames']}, fused RMS {format_figure(score['fused_rms_m'])} m")
 
 
 if __name__ == "__main__":

@@ -86,8 +86,8 @@ def accuracy(plans: list[DronePlan], snapshot: models.GlobalMap, truths: Mapping
         "aligned_origins": len(snapshot.frames),
         "origins": len(plans),
         "frame_errors": _error_rows(errors),
-        "max_yaw_error_deg": max(yaw, default=0.0),
-        "max_translation_error_m": max(shift, default=0.0),
+        "max_yaw_error_deg": max(yaw, default=None),  # None: no origin but the consensus is placed
+        "max_translation_error_m": max(shift, default=None),
         "wrong_frames": sum(1 for o, e in errors.items() if e.yaw_deg > 5 or e.translation_m > 10),
         "frame_errors_fitted": _error_rows(fitted),
         "max_yaw_error_fitted_deg": max((e.yaw_deg for e in fitted.values()), default=None),
@@ -223,19 +223,20 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("pair hints published", f"{report['hints_published']} ({report['hint_bytes_published'] / 1024:.0f} KiB)"),
         ("distinct map hashes", str(report["distinct_map_hashes"])),
         ("aligned origins", f"{acc.get('aligned_origins', 0)}/{acc.get('origins', '-')}"),
-        ("max yaw error", f"{_fmt(acc.get('max_yaw_error_deg'), '.2f')} deg"),
-        ("max frame translation error", f"{_fmt(acc.get('max_translation_error_m'), '.2f')} m"),
-        ("worst frame after the landmark fit", f"{_fmt(acc.get('max_yaw_error_fitted_deg'))} deg, "
-                                               f"{_fmt(acc.get('max_translation_error_fitted_m'))} m"),
-        ("fused landmark RMS", f"{_fmt(acc.get('fused_rms_m'))} m"),
-        ("cross-drone match precision", _fmt(acc.get("cross_drone_match_precision"), ".2%")),
+        ("max yaw error", f"{format_figure(acc.get('max_yaw_error_deg'), '.2f')} deg"),
+        ("max frame translation error", f"{format_figure(acc.get('max_translation_error_m'), '.2f')} m"),
+        ("worst frame after the landmark fit", f"{format_figure(acc.get('max_yaw_error_fitted_deg'))} deg, "
+                                               f"{format_figure(acc.get('max_translation_error_fitted_m'))} m"),
+        ("fused landmark RMS", f"{format_figure(acc.get('fused_rms_m'))} m"),
+        ("cross-drone match precision", format_figure(acc.get("cross_drone_match_precision"), ".2%")),
         ("accepted transforms", _transforms_line(report.get("transforms"))),
-        ("convergence after last landmark", f"{_fmt(report['convergence_after_last_landmark_s'], '.1f')} s"),
-        ("bytes in / minimum (mean, max)", f"{_fmt(ratio['mean'])}, {_fmt(ratio['max'])}"),
+        ("convergence after last landmark", f"{format_figure(report['convergence_after_last_landmark_s'], '.1f')} s"),
+        ("bytes in / minimum (mean, max)", f"{format_figure(ratio['mean'])}, {format_figure(ratio['max'])}"),
         ("peak RSS / PSS per agent (max)",
-         f"{_fmt(report['peak_rss_mb_max'], '.0f')} / {_fmt(report['peak_pss_mb_max'], '.0f')} MB"),
+         f"{format_figure(report['peak_rss_mb_max'], '.0f')} / {format_figure(report['peak_pss_mb_max'], '.0f')} MB"),
         ("peak RSS, agent / map worker (max)",
-         f"{_fmt(report['peak_agent_rss_mb_max'], '.0f')} / {_fmt(report['peak_worker_rss_mb_max'], '.0f')} MB"),
+         f"{format_figure(report['peak_agent_rss_mb_max'], '.0f')} / "
+         f"{format_figure(report['peak_worker_rss_mb_max'], '.0f')} MB"),
         ("CPU, all agents", f"{report['cpu_s_total']:.0f} s"),
     ]
     width = max(len(k) for k, _ in rows)
@@ -249,11 +250,12 @@ def _transforms_line(transforms: Mapping[str, Any] | None) -> str:
     if "error" in transforms:
         return f"not scored: {transforms['error']}"
     yaw, shift = transforms["yaw_error_deg"], transforms["translation_error_m"]
-    return (f"{transforms['accepted']}, precision {_fmt(transforms['precision'], '.0%')}, recall "
-            f"{_fmt(transforms['recall'], '.0%')}; errors median {_fmt(yaw['median'])} deg {_fmt(shift['median'])} m, "
-            f"max {_fmt(yaw['max'])} deg {_fmt(shift['max'])} m")
+    return (f"{transforms['accepted']}, precision {format_figure(transforms['precision'], '.0%')}, recall "
+            f"{format_figure(transforms['recall'], '.0%')}; errors median {format_figure(yaw['median'])} deg "
+            f"{format_figure(shift['median'])} m, "
+            f"max {format_figure(yaw['max'])} deg {format_figure(shift['max'])} m")
 
 
-def _fmt(value: Any, spec: str = ".2f") -> str:
+def format_figure(value: Any, spec: str = ".2f") -> str:
     """A figure of the summary; "-" when there is none."""
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
