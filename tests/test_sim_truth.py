@@ -76,8 +76,10 @@ def test_a_map_that_places_no_origin_but_its_consensus_has_no_frame_error_not_a_
     assert alone["max_translation_error_m"] is None and format_figure(alone["max_yaw_error_deg"]) == "-"
     true_d001 = fleet_truth(plans).true_transform("d001", "d000")
     off = FramePose(x=true_d001.tx + 3.0, y=true_d001.ty - 4.0, z=0.0, yaw=true_d001.yaw_rad + math.radians(2.0))
-    placed = accuracy(plans, consensus_only.model_copy(update={"frames": {**consensus_only.frames, "d001": off}}), {})
-    assert placed["max_yaw_error_deg"] == pytest.approx(2.0) and placed["max_translation_error_m"] == pytest.approx(5.0)
+    with_d001 = consensus_only.model_copy(update={"frames": {**consensus_only.frames, "d001": off}})
+    placed = accuracy(plans, with_d001, {})
+    assert placed["max_yaw_error_deg"] == pytest.approx(2.0)
+    assert placed["max_translation_error_m"] == pytest.approx(5.0)
 
 
 def test_landmark_rms_recovers_zero_for_perfect_and_the_radial_error_when_perturbed() -> None:

@@ -230,10 +230,12 @@ def summary_table(report: Mapping[str, Any]) -> str:
         ("fused landmark RMS", f"{format_figure(acc.get('fused_rms_m'))} m"),
         ("cross-drone match precision", format_figure(acc.get("cross_drone_match_precision"), ".2%")),
         ("accepted transforms", _transforms_line(report.get("transforms"))),
-        ("convergence after last landmark", f"{format_figure(report['convergence_after_last_landmark_s'], '.1f')} s"),
+        ("convergence after last landmark",
+         f"{format_figure(report['convergence_after_last_landmark_s'], '.1f')} s"),
         ("bytes in / minimum (mean, max)", f"{format_figure(ratio['mean'])}, {format_figure(ratio['max'])}"),
         ("peak RSS / PSS per agent (max)",
-         f"{format_figure(report['peak_rss_mb_max'], '.0f')} / {format_figure(report['peak_pss_mb_max'], '.0f')} MB"),
+         f"{format_figure(report['peak_rss_mb_max'], '.0f')} / "
+         f"{format_figure(report['peak_pss_mb_max'], '.0f')} MB"),
         ("peak RSS, agent / map worker (max)",
          f"{format_figure(report['peak_agent_rss_mb_max'], '.0f')} / "
          f"{format_figure(report['peak_worker_rss_mb_max'], '.0f')} MB"),
