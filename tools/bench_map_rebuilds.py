@@ -158,16 +158,15 @@ def print_taking_in(setup: Setup, rows: list[LandmarkRow], repeats: int) -> None
     against one MapLandmark each (the baseline; tests/test_global_map.py checks both hold the same)."""
     mapped = [row for row in rows if row[4] == MAP_SCHEME]
 
-    def taken_in(as_columns: bool) -> GlobalMapBuilder:
+    def taken_in(as_columns: bool) -> int:
+        """How many landmarks a fresh builder took in."""
         builder = GlobalMapBuilder(setup.params, searcher=setup.agent)
         if as_columns:
-            builder.add_columns(*landmark_columns(mapped))
-        else:
-            builder.add(to_map_landmarks(mapped))
-        return builder
+            return builder.add_columns(*landmark_columns(mapped))
+        return builder.add(to_map_landmarks(mapped))
 
-    columns, _ = best_cpu(repeats, lambda: bool(taken_in(True)))
-    objects, _ = best_cpu(repeats, lambda: bool(taken_in(False)))
+    columns, _ = best_cpu(repeats, lambda: taken_in(True))
+    objects, _ = best_cpu(repeats, lambda: taken_in(False))
     print(f"  landmarks taken in: {columns * 1e3:.0f} ms as columns, {objects * 1e3:.0f} ms as one MapLandmark each "
           f"({objects / max(columns, 1e-9):.1f}x)")
 
