@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drone_agent.mapping.global_map import GlobalMap, GlobalMapBuilder, build_global_map
-from drone_agent.mapping.landmark import MapLandmark
+from drone_agent.mapping.landmark import HISTOGRAM_BINS, MapLandmark
 from drone_agent.mapping.params import MappingParams
 from drone_agent.mapping.synthetic import World, observe, random_pose, random_world
 from drone_agent.mapping.transform import RigidTransform
@@ -163,7 +163,7 @@ def test_repeats_and_conflicts_within_one_batch_count_as_across_batches() -> Non
 def columns_of(landmarks: Sequence[MapLandmark]) -> tuple[list[str], list[int], np.ndarray, np.ndarray]:
     return ([lm.origin for lm in landmarks], [lm.seq for lm in landmarks],
             np.array([lm.position for lm in landmarks]).reshape(-1, 3),
-            np.array([lm.histogram for lm in landmarks], dtype=np.uint8).reshape(-1, 512))
+            np.array([lm.histogram for lm in landmarks], dtype=np.uint8).reshape(-1, HISTOGRAM_BINS))
 
 
 def test_columns_build_what_landmarks_build_with_the_same_repeats_and_conflicts() -> None:
